@@ -1,0 +1,5 @@
+import sys
+
+from jaxtouch.cli import main
+
+sys.exit(main())
