@@ -1,0 +1,150 @@
+"""Checkpoints that rebuild themselves: orbax pytrees with a `config.json` beside them.
+
+A checkpoint is a directory:
+
+    config.json      {"format_version": 1, "kind": ..., ...}: everything needed to rebuild
+                     the abstract pytree (model config, train config, metadata)
+    params/          orbax StandardCheckpointer tree of the parameters
+    <item>/          optional further trees, e.g. `opt_state/` of a resumable training run
+
+The helpers are generic (any pytree, any JSON config), so estimator checkpoints and the
+acquisition policy's checkpoints share them. Restoring needs the path and an abstract
+tree (`jax.eval_shape` of the init that built it); callers rebuild that from config.json.
+Every failure a user can cause (missing, truncated or mismatched files) raises
+`CheckpointError` with one line.
+
+Example:
+    >>> save("/tmp/ck", params, {"kind": "demo"})                      # doctest: +SKIP
+    >>> restore("/tmp/ck", jax.eval_shape(lambda: params))             # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxtouch.errors import CheckpointError
+from jaxtouch.fileio import atomic_path
+
+FORMAT_VERSION = 1
+CONFIG_FILE = "config.json"
+
+
+def _checkpointer():
+    import orbax.checkpoint as ocp
+
+    return ocp.StandardCheckpointer()
+
+
+def _write_tree(path: Path, tree) -> None:
+    with _checkpointer() as ckptr:
+        ckptr.save(path.resolve(), tree)
+        ckptr.wait_until_finished()
+
+
+def save(
+    path: str | os.PathLike,
+    params,
+    config: dict[str, Any],
+    *,
+    items: dict[str, Any] | None = None,
+    files: dict[str, str | bytes] | None = None,
+) -> Path:
+    """Write a checkpoint directory atomically: `config.json`, `params/`, `items` and `files`.
+
+    Args:
+      path: checkpoint directory; replaced as a whole if it exists.
+      params: parameter pytree (arrays).
+      config: JSON-serialisable dict; `format_version` is added.
+      items: further named pytrees (e.g. {"opt_state": ...}), each stored in its own folder.
+      files: further plain files by name (e.g. {"metrics.csv": text}), written in the same
+        atomic step so the directory is complete or absent.
+
+    Returns:
+      The checkpoint path.
+    """
+    path = Path(path)
+    config = {"format_version": FORMAT_VERSION, **config}
+    text = json.dumps(config, indent=2, sort_keys=True)
+    with atomic_path(path, directory=True) as tmp:
+        (tmp / CONFIG_FILE).write_text(text + "\n")
+        _write_tree(tmp / "params", params)
+        for name, tree in (items or {}).items():
+            _write_tree(tmp / name, tree)
+        for name, content in (files or {}).items():
+            mode = "wb" if isinstance(content, bytes) else "w"
+            with open(tmp / name, mode) as f:
+                f.write(content)
+    return path
+
+
+def read_config(path: str | os.PathLike) -> dict[str, Any]:
+    """The checkpoint's config.json, checked for presence, JSON validity and format version."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CheckpointError(f"checkpoint not found: {path} is not a directory")
+    file = path / CONFIG_FILE
+    if not file.is_file():
+        raise CheckpointError(f"{path}: no {CONFIG_FILE} (not a jaxtouch checkpoint?)")
+    try:
+        config = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{file}: corrupt JSON ({e})") from None
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{file}: expected a JSON object")
+    version = config.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format version {version!r}, this jaxtouch reads {FORMAT_VERSION}")
+    return config
+
+
+def restore(path: str | os.PathLike, abstract_params, *, item: str = "params"):
+    """Restore the pytree `item` of a checkpoint into the structure of `abstract_params`.
+
+    Args:
+      path: checkpoint directory.
+      abstract_params: pytree of jax.ShapeDtypeStruct (from jax.eval_shape) or arrays.
+      item: which stored tree ('params', 'opt_state', ...).
+
+    Returns:
+      The restored pytree, with the shapes and dtypes of `abstract_params`.
+
+    Raises:
+      CheckpointError: missing folder, truncated or corrupt files, or a tree that does not
+        match `abstract_params` (another model config).
+    """
+    path = Path(path)
+    tree_dir = path / item
+    if not tree_dir.is_dir():
+        raise CheckpointError(f"{path}: missing {item}/ (incomplete checkpoint)")
+    abstract = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype) if not isinstance(x, jax.ShapeDtypeStruct) else x,
+        abstract_params)
+    try:
+        with _checkpointer() as ckptr:
+            tree = ckptr.restore(tree_dir.resolve(), abstract)
+    except Exception as e:  # orbax raises many types (ValueError, KeyError, tensorstore errors)
+        reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{path}: cannot restore {item}/ ({type(e).__name__}: {reason})") from None
+    _check_structure(path, item, tree, abstract)
+    return tree
+
+
+def _check_structure(path: Path, item: str, tree, abstract) -> None:
+    got = jax.tree_util.tree_structure(tree)
+    want = jax.tree_util.tree_structure(abstract)
+    if got != want:
+        raise CheckpointError(f"{path}: {item}/ has a different tree structure than its config describes")
+    for x, a in zip(jax.tree_util.tree_leaves(tree), jax.tree_util.tree_leaves(abstract)):
+        if x.shape != a.shape or not np.all(np.isfinite(np.asarray(x, np.float64))):
+            raise CheckpointError(f"{path}: {item}/ holds an array of shape {x.shape} (expected {a.shape}) or non-finite values")
+
+
+def directory_size(path: str | os.PathLike) -> int:
+    """Total size in bytes of the files under a checkpoint directory."""
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
