@@ -1,0 +1,173 @@
+"""Touch-selection policies behind one interface, and their registry.
+
+Each policy is a small frozen pytree with
+
+    needs_truth: bool                                # True only for the oracle
+    def scores(self, ctx: PolicyContext, key) -> (N,)  # higher = touch sooner
+
+`jaxtouch.rollout.choose` masks touched vertices to -inf and takes the argmax, so no
+policy can choose a touched vertex. Parameters (GP hyperparameters, network weights) are
+pytree leaves, so a policy can be passed through `jax.jit` as an argument and swapping
+weights does not recompile; functions (the belief function) are static fields.
+
+| name | chooses | after |
+|---|---|---|
+| random | a uniformly random untouched vertex | |
+| gp | the largest GP posterior variance | Yi et al. 2016 |
+| variance | the largest ensemble variance | |
+| learned | the lowest predicted error after the touch (`jaxtouch.acquisition`) | the paper |
+| oracle | the lowest true error after the touch (`jaxtouch.oracle`), uses ground truth | EER upper bound |
+
+Example:
+    >>> policy = make("variance", spec)                                     # doctest: +SKIP
+    >>> result = rollout(policy, belief_fn, spec, vertices, jax.random.key(0), budget=15)
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from jaxtouch import acquisition, oracle
+from jaxtouch.errors import JaxtouchError, UnknownNameError
+from jaxtouch.objects import ObjectSpec
+from jaxtouch.rollout import BeliefFn, PolicyContext
+
+
+@flax.struct.dataclass
+class RandomPolicy:
+    """Touch a uniformly random untouched vertex."""
+
+    name: ClassVar[str] = "random"
+    needs_truth: ClassVar[bool] = False
+
+    def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
+        return jax.random.uniform(key, (ctx.n_vertices,))
+
+
+@flax.struct.dataclass
+class EnsembleVariancePolicy:
+    """Touch where the ensemble members disagree most (largest per-vertex variance)."""
+
+    name: ClassVar[str] = "variance"
+    needs_truth: ClassVar[bool] = False
+
+    def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
+        return ctx.belief.variance
+
+
+@flax.struct.dataclass
+class GPVariancePolicy:
+    """Touch where the GP surface baseline's posterior variance is largest (after Yi et al. 2016).
+
+    The GP is the estimation baseline of `jaxtouch.baselines`, fitted on the train split;
+    it sees the same touches as the ensemble, not the ensemble's belief.
+    """
+
+    gp_params: Any
+    spec: ObjectSpec = flax.struct.field(pytree_node=False)
+    name: ClassVar[str] = "gp"
+    needs_truth: ClassVar[bool] = False
+
+    def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
+        from jaxtouch import baselines  # the GP baseline module (issue 4, part 1)
+
+        _, variance = baselines.gp_posterior(self.gp_params, self.spec, ctx.touches)
+        return variance
+
+
+@flax.struct.dataclass
+class LearnedPolicy:
+    """Touch where the learned acquisition predicts the lowest error after the touch.
+
+    One belief (already in ctx) plus one cheap MLP pass over the N candidates per step.
+    """
+
+    params: Any
+    config: acquisition.AcquisitionConfig = flax.struct.field(pytree_node=False)
+    name: ClassVar[str] = "learned"
+    needs_truth: ClassVar[bool] = False
+
+    def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
+        return -acquisition.predict(self.params, self.config, ctx)
+
+
+@flax.struct.dataclass
+class OraclePolicy:
+    """The EER oracle: for every candidate at once, reconstruct with its touch added and
+    measure the true error; touch the best. Uses ground truth (ctx.truth)."""
+
+    belief_fn: BeliefFn = flax.struct.field(pytree_node=False)
+    batch_size: int | None = flax.struct.field(pytree_node=False, default=None)
+    """Candidates reconstructed at once; None: all N."""
+    name: ClassVar[str] = "oracle"
+    needs_truth: ClassVar[bool] = True
+
+    def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
+        if ctx.truth is None:
+            raise JaxtouchError("the oracle policy needs ground truth in its context")
+        errors = oracle.candidate_errors(self.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, self.batch_size)
+        return -errors
+
+
+POLICIES: dict[str, type] = {
+    cls.name: cls for cls in (RandomPolicy, GPVariancePolicy, EnsembleVariancePolicy, LearnedPolicy, OraclePolicy)
+}
+
+
+def make(
+    name: str,
+    spec: ObjectSpec,
+    *,
+    belief_fn: BeliefFn | None = None,
+    gp_params: Any = None,
+    acquisition_path=None,
+    oracle_batch_size: int | None = None,
+):
+    """Build a policy by registry name with its default parameters.
+
+    Args:
+      name: one of `POLICIES` ('random', 'gp', 'variance', 'learned', 'oracle').
+      spec: the object.
+      belief_fn: the estimator's belief function (needed by 'oracle').
+      gp_params: GP hyperparameters for 'gp'; None loads the object's fitted baselines.
+      acquisition_path: checkpoint directory for 'learned'; None loads the shipped
+        `checkpoints/<object>/acquisition/`.
+      oracle_batch_size: candidates the oracle reconstructs at once (None: all).
+
+    Returns:
+      The policy.
+    """
+    if name not in POLICIES:
+        raise UnknownNameError(f"unknown policy {name!r}; known policies: {', '.join(POLICIES)}")
+    if name == "random":
+        return RandomPolicy()
+    if name == "variance":
+        return EnsembleVariancePolicy()
+    if name == "gp":
+        if gp_params is None:
+            from jaxtouch import baselines
+
+            _, gp_params, _ = baselines.load_baselines(spec.name)
+        return GPVariancePolicy(gp_params=gp_params, spec=spec)
+    if name == "learned":
+        params, config, _ = acquisition.load(acquisition_path or acquisition.default_path(spec.name))
+        return LearnedPolicy(params=params, config=config)
+    if belief_fn is None:
+        raise JaxtouchError("the oracle policy needs the estimator's belief function")
+    return OraclePolicy(belief_fn=belief_fn, batch_size=oracle_batch_size)
+
+
+def parse_names(text: str) -> list[str]:
+    """Comma-separated policy names, validated against the registry, duplicates removed in order."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UnknownNameError(f"no policy named; known policies: {', '.join(POLICIES)}")
+    for n in names:
+        if n not in POLICIES:
+            raise UnknownNameError(f"unknown policy {n!r}; known policies: {', '.join(POLICIES)}")
+    return list(dict.fromkeys(names))
