@@ -72,13 +72,13 @@ class TouchSet:
         pos = np.concatenate([np.repeat(self.positions, self.counts, axis=0), np.reshape(position, (1, 3))])
         return _merge(ids, pos)
 
-    def padded(self, capacity: int | None = None):
+    def padded(self, capacity: int | None = None, *, n_vertices: int | None = None):
         """The `jaxtouch.types.Touches` pytree, padded to `capacity` slots (default `capacity_for`)."""
         import jax.numpy as jnp
 
         from jaxtouch.types import Touches
 
-        capacity = capacity_for(len(self)) if capacity is None else capacity
+        capacity = capacity_for(len(self), n_vertices) if capacity is None else capacity
         if capacity < len(self):
             raise TouchesError(f"{len(self)} touches do not fit a capacity of {capacity}")
         k = len(self)
@@ -88,13 +88,15 @@ class TouchSet:
         return Touches(vertex_ids=jnp.asarray(ids), positions=jnp.asarray(pos), mask=jnp.arange(capacity) < k)
 
 
-def capacity_for(count: int) -> int:
-    """Padded capacity for `count` touches: the next power of two, at least `MIN_CAPACITY`.
+def capacity_for(count: int, n_vertices: int | None = None) -> int:
+    """Padded capacity for `count` touches: the next power of two, at least `MIN_CAPACITY`,
+    at most `n_vertices` (distinct touches never exceed N).
 
-    One compiled decision per power of two means a robot adding touches one at a time
+    One compiled decision per capacity means a robot adding touches one at a time
     recompiles about log2(N) times in a session instead of at every touch.
     """
-    return max(MIN_CAPACITY, 1 << max(0, int(count) - 1).bit_length())
+    capacity = max(MIN_CAPACITY, 1 << max(0, int(count) - 1).bit_length())
+    return capacity if n_vertices is None else max(int(count), min(capacity, n_vertices))
 
 
 def _merge(vertex_ids: np.ndarray, positions: np.ndarray) -> TouchSet:
@@ -317,79 +319,49 @@ class Suggestion:
         }
 
 
-ScoreFn = Callable[[Any, Any, Any], Any]
-"""(belief: Belief, touches: Touches, key) -> (N,) scores, higher is better; pure, jit-safe."""
-
-# Policies that real touches can use. Oracle needs the ground truth, so it is not offered.
-_GROUND_TRUTH_POLICIES = ("oracle",)
+REAL_TOUCH_POLICIES = ("learned", "variance", "gp", "random")
+"""Registry policies usable on real touches; the oracle needs the ground truth."""
 
 
-def variance_scores(belief, touches, key):
-    """Ensemble-variance maximisation: the score of a vertex is its belief variance."""
-    del touches, key
-    return belief.variance
+def make_policy(spec: ObjectSpec, policy: str, *, acquisition_path=None):
+    """A registry policy (`jaxtouch.policies`) for real touches of `spec`.
 
-
-def policy_scorer(estimator, policy: str) -> ScoreFn:
-    """The scoring function of a named policy for `estimator`'s object.
-
-    Uses the policy registry `jaxtouch.policies` when it provides the policy; 'variance'
-    is also available without it.
+    Args:
+      spec: the object (selects the shipped policy weights).
+      policy: one of `REAL_TOUCH_POLICIES`.
+      acquisition_path: checkpoint of the 'learned' policy; default the shipped one.
 
     Raises:
-      UnknownNameError: unknown policy, or one (oracle) that needs the ground truth.
+      UnknownNameError: unknown policy, or the oracle (it needs the ground truth).
+      CheckpointError: the learned policy's checkpoint is missing or corrupt.
     """
-    if policy in _GROUND_TRUTH_POLICIES:
-        raise UnknownNameError(f"policy {policy!r} needs the ground-truth shape; real touches can use variance, gp, random or learned")
-    registry = _policy_registry()
-    if registry is not None:
-        scorer = registry(estimator, policy)
-        if scorer is not None:
-            return scorer
-    if policy == "variance":
-        return variance_scores
-    known = ["variance"] if registry is None else _registry_names()
-    raise UnknownNameError(f"unknown or unavailable policy {policy!r}; available: {', '.join(known)}")
-
-
-def _policy_registry():
-    """An adapter from `jaxtouch.policies` to `ScoreFn`, or None while it does not exist."""
-    try:
-        from jaxtouch import policies  # noqa: F401
-    except ImportError:
-        return None
-    return _registry_scorer
-
-
-def _registry_names() -> list[str]:
     from jaxtouch import policies
 
-    return [n for n in getattr(policies, "POLICIES", {"variance": None}) if n not in _GROUND_TRUTH_POLICIES]
+    if policy not in REAL_TOUCH_POLICIES:
+        why = "needs the ground-truth shape" if policy in policies.POLICIES else "is unknown"
+        raise UnknownNameError(f"policy {policy!r} {why}; policies for real touches: {', '.join(REAL_TOUCH_POLICIES)}")
+    return policies.make(policy, spec, acquisition_path=acquisition_path)
 
 
-def _registry_scorer(estimator, policy: str):
-    from jaxtouch import policies
+def decision_fn(ensemble, spec: ObjectSpec) -> Callable:
+    """A pure `(params, policy, touches, key) -> (Belief, scores)`: belief, then policy scores.
 
-    if policy not in getattr(policies, "POLICIES", {}):
-        return None
-    return policies.robot_scorer(estimator, policy)
-
-
-def decision_fn(estimator, policy: str = "learned") -> Callable:
-    """A pure `(touches: Touches, key) -> (Belief, scores)`: belief, then policy scores.
-
-    Touched vertices score -inf so they are never chosen again. The caller jits it once
-    (one jit per top-level operation): `Decider` does, and so does the latency benchmark.
+    The ensemble parameters and the policy (a pytree whose leaves are its weights) are
+    arguments rather than closed-over constants, so a jit of this compiles once per touch
+    capacity and keeps the weights out of the compiled program. Touched vertices score
+    -inf so they are never chosen again. The caller jits it once (one jit per top-level
+    operation): `Decider` does, and so does the latency benchmark.
     """
     import jax.numpy as jnp
 
-    belief_fn = estimator.belief_fn()
-    scorer = policy_scorer(estimator, policy)
-    n = estimator.spec.n_vertices
+    from jaxtouch.rollout import PolicyContext
 
-    def decide(touches, key):
-        belief = belief_fn(touches)
-        scores = scorer(belief, touches, key)
+    grid = jnp.asarray(spec.grid_coords())
+    n = spec.n_vertices
+
+    def decide(params, policy, touches, key):
+        belief = ensemble.belief(params, touches)
+        scores = policy.scores(PolicyContext(belief=belief, touches=touches, grid=grid), key)
         return belief, jnp.where(touches.touched(n), -jnp.inf, scores)
 
     return decide
@@ -403,18 +375,24 @@ class Decider:
         >>> decide(touch_set(spec, ids, positions), jax.random.key(0)).vertex
     """
 
-    def __init__(self, estimator, policy: str = "learned"):
+    def __init__(self, estimator, policy: str = "learned", *, acquisition_path=None):
         import jax
 
         self.spec: ObjectSpec = estimator.spec
         self.policy = policy
-        self._decide = jax.jit(decision_fn(estimator, policy))
+        self._params = estimator.params
+        self._policy = make_policy(self.spec, policy, acquisition_path=acquisition_path)
+        self._decide = jax.jit(decision_fn(estimator.ensemble, self.spec))
+
+    def decide(self, touches, key):
+        """The raw compiled step on a padded `Touches`: (Belief, scores) as device arrays."""
+        return self._decide(self._params, self._policy, touches, key)
 
     def __call__(self, touches: TouchSet, key) -> Suggestion:
         n = self.spec.n_vertices
         if len(touches) >= n:
             raise TouchesError(f"all {n} vertices of {self.spec.name} are touched; there is no next touch to suggest")
-        belief, scores = self._decide(touches.padded(), key)
+        belief, scores = self.decide(touches.padded(n_vertices=n), key)
         return _rank(self.spec, _to_numpy(belief), np.asarray(scores), self.policy)
 
 
@@ -437,18 +415,16 @@ def _rank(spec: ObjectSpec, belief, scores: np.ndarray, policy: str) -> Suggesti
     )
 
 
-# A compiled Decider per (estimator, policy), dropped when the estimator is.
-_DECIDERS: dict[tuple[int, str], tuple[weakref.ref, Decider]] = {}
+# Compiled Deciders per estimator, dropped with the estimator (Estimator hashes by identity).
+_DECIDERS: "weakref.WeakKeyDictionary[Any, dict[tuple, Decider]]" = weakref.WeakKeyDictionary()
 
 
-def _cached_decider(estimator, policy: str) -> Decider:
-    entry = _DECIDERS.get((id(estimator), policy))
-    if entry is not None and entry[0]() is estimator:
-        return entry[1]
-    decider = Decider(estimator, policy)
-    key = (id(estimator), policy)
-    _DECIDERS[key] = (weakref.ref(estimator, lambda _: _DECIDERS.pop(key, None)), decider)
-    return decider
+def _cached_decider(estimator, policy: str, acquisition_path) -> Decider:
+    per_estimator = _DECIDERS.setdefault(estimator, {})
+    key = (policy, None if acquisition_path is None else str(acquisition_path))
+    if key not in per_estimator:
+        per_estimator[key] = Decider(estimator, policy, acquisition_path=acquisition_path)
+    return per_estimator[key]
 
 
 def as_touch_set(spec: ObjectSpec, touches) -> TouchSet:
@@ -467,7 +443,9 @@ def as_touch_set(spec: ObjectSpec, touches) -> TouchSet:
     raise TouchesError("touches must be a TouchSet, a (vertex_ids, positions) pair or a Touches pytree")
 
 
-def next_touch(estimator, touches_or_belief, policy: str = "learned", *, key=None, touches=None) -> Suggestion:
+def next_touch(
+    estimator, touches_or_belief, policy: str = "learned", *, key=None, touches=None, acquisition_path=None
+) -> Suggestion:
     """Choose the next vertex to touch.
 
     Args:
@@ -479,13 +457,14 @@ def next_touch(estimator, touches_or_belief, policy: str = "learned", *, key=Non
         calls on the same touches agree and each new touch gets a fresh key.
       touches: with a Belief, the touches it came from, to exclude touched vertices
         (policies other than 'variance' need them and reject a Belief alone).
+      acquisition_path: checkpoint of the 'learned' policy (default: the shipped one).
 
     Returns:
       A Suggestion: the vertex id, its score and grid index, the ranked candidates.
 
     Raises:
       TouchesError: invalid touches, or every vertex already touched.
-      UnknownNameError: unknown policy.
+      UnknownNameError: unknown policy. CheckpointError: the policy's weights are missing.
     """
     import jax
 
@@ -508,11 +487,11 @@ def next_touch(estimator, touches_or_belief, policy: str = "learned", *, key=Non
     ts = as_touch_set(spec, touches_or_belief)
     if key is None:
         key = jax.random.fold_in(jax.random.key(0), len(ts))
-    return _cached_decider(estimator, policy)(ts, key)
+    return _cached_decider(estimator, policy, acquisition_path)(ts, key)
 
 
 __all__ = [
     "TouchSet", "Suggestion", "Decider", "touch_set", "read_touches", "write_touches", "index_to_vertex",
-    "vertex_to_index", "next_touch", "decision_fn", "policy_scorer", "variance_scores", "capacity_for",
+    "vertex_to_index", "next_touch", "decision_fn", "make_policy", "capacity_for", "REAL_TOUCH_POLICIES",
     "as_touch_set",
 ]
