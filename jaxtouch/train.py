@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -225,6 +226,13 @@ def validation_errors(ensemble: Ensemble, params, touch_sets, positions) -> Arra
     return jnp.stack([error(t) for t in touch_sets])
 
 
+# The one jit of each top-level operation: a chunk of train steps, a validation pass.
+# Module-level with the (hashable) trainer/ensemble static, so repeated train() calls in
+# one process (tests, resumes, sweeps) reuse the compiled programs.
+_train_chunk = jax.jit(Trainer.chunk, static_argnums=(0,), static_argnames=("length",), donate_argnums=(1,))
+_validate = jax.jit(validation_errors, static_argnums=(0,))
+
+
 def split_validation(n_train: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Seeded split of train-split indices into (fit, validation) index arrays."""
     order = np.random.default_rng(seed + 104729).permutation(n_train)
@@ -343,9 +351,8 @@ def train(
     data_hash = dataset_hash(dataset)
     identity = {"model": model_config.to_dict(), "train": train_config.to_dict(), "dataset_sha256": data_hash}
 
-    # The one jit of each top-level operation: a chunk of train steps, a validation pass.
-    chunk_fn = jax.jit(trainer.chunk, static_argnames="length", donate_argnums=0)
-    val_fn = jax.jit(lambda params: validation_errors(ensemble, params, val_sets, val_positions))
+    chunk_fn = functools.partial(_train_chunk, trainer)
+    val_fn = functools.partial(_validate, ensemble, touch_sets=val_sets, positions=val_positions)
 
     state, rows, wall_before = _resume_or_init(work, trainer, root, identity)
     start = int(state.step)

@@ -1,0 +1,74 @@
+"""`jaxtouch train`: train an estimator ensemble and write its checkpoint.
+
+    jaxtouch train --object cloth --arch xattn --members 5 --steps 2500 --seed 0 \
+        --out checkpoints/cloth/xattn
+
+The output directory appears only when training completes (atomically). An interrupted
+run leaves its state in `.<out name>.training/` beside it; the same command resumes it
+and ends with the same result as an unbroken run.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from jaxtouch.errors import JaxtouchError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train", help="train a deep-ensemble estimator on a dataset",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", required=True, choices=["rope", "cloth", "softbody"], help="object to train for")
+    p.add_argument("--arch", default="xattn", choices=["xattn", "deepsets"],
+                   help="cross-attention (the method) or global pool (the ablation); default xattn")
+    p.add_argument("--members", type=int, default=5, help="ensemble size M (default 5)")
+    p.add_argument("--steps", type=int, default=2500, help="Adam steps per member (default 2500)")
+    p.add_argument("--seed", type=int, default=0, help="seed of init, sampling and validation split")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint directory to write")
+    p.add_argument("--data", type=Path, default=None, help="dataset .npz (default: the shipped data/<object>.npz)")
+    p.add_argument("--batch-size", type=int, default=None, help="configurations per member per step (default 32)")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-3)")
+    p.add_argument("--width", type=int, default=None, help="model width (default 128)")
+    p.add_argument("--log-every", type=int, default=None, help="steps per metrics row (default 50)")
+    p.add_argument("--checkpoint-every", type=int, default=None, help="steps between resumable saves (default 500)")
+    p.add_argument("--stop-after", type=int, default=None,
+                   help="stop after this many total steps and keep the resumable state (time-sliced jobs)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from jaxtouch import data
+    from jaxtouch.model import ModelConfig
+    from jaxtouch.objects import get_object
+    from jaxtouch.train import TrainConfig, train
+
+    spec = get_object(args.object)
+    if args.out.exists() and not args.overwrite:
+        raise JaxtouchError(f"{args.out} exists; pass --overwrite to replace it")
+    for name in ("members", "steps", "batch_size", "width", "log_every", "checkpoint_every"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    source = args.data if args.data is not None else data.dataset_path(args.object)
+    dataset = data.load_dataset(source)
+    if dataset.object != args.object:
+        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+
+    model_kwargs = {"width": args.width} if args.width is not None else {}
+    model_config = ModelConfig(grid_shape=spec.grid_shape, arch=args.arch, **model_kwargs)
+    overrides = {k: v for k, v in {
+        "batch_size": args.batch_size, "learning_rate": args.lr, "log_every": args.log_every,
+        "checkpoint_every": args.checkpoint_every}.items() if v is not None}
+    train_config = TrainConfig(steps=args.steps, members=args.members, seed=args.seed, **overrides)
+    estimator = train(dataset, model_config, train_config, args.out, progress=not args.no_progress,
+                      data_source=str(source), stop_after=args.stop_after)
+    if estimator is None:
+        print(f"stopped after {args.stop_after} steps; rerun the same command to resume")
+        return 0
+    meta = estimator.metadata
+    print(f"wrote {args.out}: {meta['steps_done']} steps in {meta['wall_time_s']:.0f} s, "
+          f"final train loss {meta['final_train_loss']:.4f}, validation error {meta['final_val_error']:.4f}")
+    return 0
