@@ -1,0 +1,115 @@
+"""C MuJoCo backend: worlds run one by one on a pool of threads (mj_step releases the GIL).
+
+The CPU fast path and the reference the MJX-warp backend is tested against. Each thread
+owns one MjModel/MjData pair and rewrites only the per-world fields (obstacle geoms, qpos)
+before each world, so a world's result does not depend on which thread ran it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import threading
+
+import numpy as np
+
+from jaxtouch.sim import status
+from jaxtouch.sim.forces import grab_velocity
+from jaxtouch.sim.scenes import Scene, obstacle_fields
+
+
+def _place_obstacle(m, d, scene: Scene, params) -> None:
+    pos, size, rbound, aabb = obstacle_fields(int(params.obstacle_type), params.obstacle_pos, params.obstacle_size)
+    ids = list(scene.obstacle_geoms)
+    d.mocap_pos[:] = pos
+    m.geom_size[ids] = size
+    m.geom_rbound[ids] = rbound
+    m.geom_aabb[ids] = aabb
+
+
+def run_world(m, d, scene: Scene, params, record_every: int = 0):
+    """Simulate one world to settling.
+
+    Args:
+      m, d: this thread's MjModel and MjData (modified in place).
+      scene: the compiled scene.
+      params: one world's WorldParams as numpy arrays.
+      record_every: if > 0, also return the vertex positions after every this many chunks.
+
+    Returns:
+      (positions (N, 3) float64 at settling, status code, chunks simulated, trajectory or None).
+    """
+    import mujoco
+
+    cfg = scene.config
+    mujoco.mj_resetData(m, d)
+    _place_obstacle(m, d, scene, params)
+    d.qpos[:] = params.qpos0
+    mujoco.mj_forward(m, d)
+    bound = cfg.scene_bound
+    quiet = 0
+    trajectory = [] if record_every else None
+    code = status.UNSETTLED
+    chunk = 0
+    for chunk in range(cfg.max_chunks):
+        t = chunk * cfg.chunk_time
+        if chunk < cfg.crumple_chunks:
+            d.qvel[:] = grab_velocity(params, t, d.qvel)
+        mujoco.mj_step(m, d, nstep=cfg.chunk_steps)
+        x = d.flexvert_xpos
+        if record_every and chunk % record_every == 0:
+            trajectory.append(np.array(x))
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.all(np.isfinite(x)):
+            code = status.UNSTABLE
+            break
+        if (d.warning[mujoco.mjtWarning.mjWARN_CONTACTFULL].number > 0
+                or d.warning[mujoco.mjtWarning.mjWARN_CNSTRFULL].number > 0):
+            code = status.OVERFLOW
+            break
+        if np.any(np.abs(x[:, :2]) > bound) or np.any(x[:, 2] < -0.05) or np.any(x[:, 2] > bound):
+            code = status.ESCAPED
+            break
+        if chunk + 1 >= cfg.crumple_chunks:
+            speed = np.sqrt(np.max(np.sum(d.qvel.reshape(-1, 3) ** 2, axis=-1)))
+            quiet = quiet + 1 if speed < cfg.settle_speed else 0
+            if quiet >= cfg.settle_chunks:
+                code = status.OK
+                break
+    traj = np.stack(trajectory) if record_every else None
+    return np.array(d.flexvert_xpos), code, chunk + 1, traj
+
+
+def simulate_c(scene: Scene, params, workers: int = 1, progress=None):
+    """Simulate a batch of worlds with C MuJoCo.
+
+    Args:
+      scene: the compiled scene.
+      params: batched WorldParams (numpy arrays, leading axis = world).
+      workers: threads; each owns one MjModel/MjData.
+      progress: optional callable(k) told each time k worlds finish.
+
+    Returns:
+      (positions (B, N, 3) float64, status codes (B,), chunks simulated (B,)).
+    """
+    import jax
+    import mujoco
+
+    n = int(params.qpos0.shape[0])
+    local = threading.local()
+
+    def work(i):
+        if not hasattr(local, "model"):
+            local.model = scene.model()
+            local.data = mujoco.MjData(local.model)
+        world = jax.tree_util.tree_map(lambda a: a[i], params)
+        x, code, chunks, _ = run_world(local.model, local.data, scene, world)
+        if progress is not None:
+            progress(1)
+        return x, code, chunks
+
+    if workers <= 1:
+        results = [work(i) for i in range(n)]
+    else:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(work, range(n)))
+    positions = np.stack([r[0] for r in results]) if results else np.zeros((0, scene.config.n_vertices, 3))
+    return positions, np.array([r[1] for r in results], np.int64), np.array([r[2] for r in results], np.int64)

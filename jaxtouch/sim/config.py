@@ -1,0 +1,143 @@
+"""Simulation parameters of each object: the scene, the randomization and the settle test.
+
+One frozen dataclass holds everything that defines a dataset's physics, so a dataset file
+can store it (as JSON in `sim_params`) and a reader can see exactly how it was made.
+
+Example:
+    >>> cfg = get_sim_config("cloth")
+    >>> cfg.timestep, cfg.chunk_steps
+    (0.002, 4)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from jaxtouch.errors import UnknownNameError
+
+OBSTACLE_NAMES = ("sphere", "box", "capsule")
+"""Obstacle types; a dataset's `obstacle_type` indexes this tuple (-1: no obstacle)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Physics, randomization and acceptance parameters for one object's simulation."""
+
+    object: str
+    """Registry name of the object ('rope', 'cloth', 'softbody')."""
+    count: tuple[int, int, int]
+    """flexcomp vertex counts along x, y, z (C order matches the object's grid_shape)."""
+    spacing: float
+    """Rest distance between grid neighbours, metres."""
+    dim: int
+    """flex dimension: 1 rope, 2 cloth, 3 soft body."""
+    mass: float
+    """Total mass of the object, kg."""
+    radius: float
+    """Collision radius of the flex (half its thickness for self-contact), metres."""
+    young: float
+    """Young's modulus of the flex elasticity, Pa."""
+    poisson: float
+    """Poisson ratio of the flex elasticity."""
+    thickness: float
+    """Shell/rod thickness used by the elasticity model (dim 1 and 2), metres."""
+    edge_damping: float
+    """Damping along flex edges; keeps explicit Euler stable at the chosen timestep."""
+    vertex_damping: float
+    """Viscous damping on every vertex dof, N s/m: air drag that lets worlds settle."""
+    selfcollide: bool
+    """Whether the flex collides with itself (cloth: yes, so folds stack instead of merging)."""
+    friction: float
+    """Sliding friction of the object's contacts."""
+    timestep: float
+    """Physics timestep, seconds (integrator Euler: the discrete one crashes cloth in MJX-warp)."""
+    chunk_steps: int
+    """Physics steps per control chunk: the grab sets vertex velocities at each chunk's start,
+    and the settle/blow-up checks run between chunks."""
+    crumple_time: float
+    """Duration of the perturbation phase, seconds; the settle test starts after it."""
+    max_time: float
+    """A world not settled by this simulated time is rejected."""
+    settle_speed: float
+    """A world is settled when every vertex is slower than this, m/s ..."""
+    settle_chunks: int
+    """... for this many consecutive chunks."""
+    n_actions: int
+    """Perturbations (pushes, pulls, squeezes) per world during the crumple phase."""
+    action_kind: str
+    """Perturbation family: 'fold' (cloth corner/edge pulls and pushes), 'throw' (rope),
+    'squeeze' (soft body presses and shoves)."""
+    obstacle_prob: float
+    """Probability that a world has an obstacle (else only the floor)."""
+    drop_height: tuple[float, float]
+    """Range of the initial height of the object's lowest point above the obstacle top, metres."""
+    max_tilt: float
+    """Maximum initial tilt of the object away from its rest orientation, radians."""
+    offset: float
+    """Half-width of the uniform initial xy offset of the object's centre, metres."""
+    scene_bound: float
+    """A vertex beyond this |x|, |y| (or above it in z, or below the floor) has escaped."""
+    naconmax: int
+    """Contacts per world in the MJX-warp buffers (overflow rejects the world)."""
+    njmax: int
+    """Constraint rows per world in the MJX-warp buffers (overflow rejects the world)."""
+    max_attempts: int = 20
+    """Samples tried per configuration slot before simulate gives up."""
+
+    @property
+    def n_vertices(self) -> int:
+        return self.count[0] * self.count[1] * self.count[2]
+
+    @property
+    def chunk_time(self) -> float:
+        return self.timestep * self.chunk_steps
+
+    @property
+    def crumple_chunks(self) -> int:
+        return int(round(self.crumple_time / self.chunk_time))
+
+    @property
+    def max_chunks(self) -> int:
+        return int(round(self.max_time / self.chunk_time))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes) -> "SimConfig":
+        return dataclasses.replace(self, **changes)
+
+
+SIM_CONFIGS: dict[str, SimConfig] = {
+    "cloth": SimConfig(
+        object="cloth", count=(20, 20, 1), spacing=0.04, dim=2, mass=0.2, radius=0.006,
+        young=3e4, poisson=0.2, thickness=0.002, edge_damping=0.01, vertex_damping=5e-3,
+        selfcollide=True, friction=0.8, timestep=0.002, chunk_steps=4, crumple_time=2.4,
+        max_time=5.0, settle_speed=0.03, settle_chunks=12, n_actions=3, action_kind="fold",
+        obstacle_prob=1.0, drop_height=(0.05, 0.25),
+        max_tilt=0.5, offset=0.12, scene_bound=2.0, naconmax=4000, njmax=12000,
+    ),
+    "rope": SimConfig(
+        object="rope", count=(40, 1, 1), spacing=0.025, dim=1, mass=0.1, radius=0.008,
+        young=3e4, poisson=0.0, thickness=0.01, edge_damping=0.01, vertex_damping=2e-3,
+        selfcollide=False, friction=0.8, timestep=0.001, chunk_steps=8, crumple_time=1.6,
+        max_time=5.0, settle_speed=0.03, settle_chunks=12, n_actions=3, action_kind="throw",
+        obstacle_prob=0.5, drop_height=(0.02, 0.2),
+        max_tilt=0.3, offset=0.15, scene_bound=2.0, naconmax=400, njmax=1600,
+    ),
+    "softbody": SimConfig(
+        object="softbody", count=(6, 6, 6), spacing=0.04, dim=3, mass=0.5, radius=0.005,
+        young=5e3, poisson=0.3, thickness=0.0, edge_damping=0.05, vertex_damping=2e-3,
+        selfcollide=False, friction=1.0, timestep=5e-4, chunk_steps=16, crumple_time=1.6,
+        max_time=5.0, settle_speed=0.03, settle_chunks=12, n_actions=2, action_kind="squeeze",
+        obstacle_prob=0.7, drop_height=(0.01, 0.1),
+        max_tilt=3.1416, offset=0.1, scene_bound=2.0, naconmax=1000, njmax=4000,
+    ),
+}
+
+
+def get_sim_config(name: str) -> SimConfig:
+    """The default simulation config of an object; raises UnknownNameError."""
+    try:
+        return SIM_CONFIGS[name]
+    except KeyError:
+        raise UnknownNameError(f"no simulation for object {name!r}; known: {', '.join(SIM_CONFIGS)}") from None

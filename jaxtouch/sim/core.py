@@ -1,0 +1,177 @@
+"""`simulate`: sample worlds, run them on a backend, reject failures, score and package.
+
+The loop is the same for every object and backend:
+
+1. every configuration slot i gets attempt 0's key, fold_in(fold_in(seed, i), 0);
+2. all pending worlds are sampled (one vmapped, jitted call) and simulated as a batch;
+3. worlds that blew up, escaped, overflowed a buffer or did not settle are counted and their
+   slots get the next attempt's key; repeat until every slot holds a settled world;
+4. severity (occluded fraction) and area ratio are computed for the batch, the split is drawn,
+   and a `jaxtouch.data.Dataset` comes back.
+
+The result depends only on (object, n, seed, backend, config).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+from collections import Counter
+
+import numpy as np
+
+from jaxtouch.data import Dataset, split_labels
+from jaxtouch.errors import JaxtouchError
+from jaxtouch.objects import get_object
+from jaxtouch.sim import status
+from jaxtouch.sim.config import OBSTACLE_NAMES, SimConfig, get_sim_config
+from jaxtouch.sim.scenes import build_scene
+
+BACKENDS = ("auto", "mjx", "c")
+
+
+class SimulationError(JaxtouchError):
+    """Bad simulation request, or worlds that keep failing."""
+
+
+def resolve_backend(backend: str) -> str:
+    """'auto' means MJX-warp where JAX sees a GPU and C MuJoCo otherwise."""
+    if backend not in BACKENDS:
+        raise SimulationError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+    if backend != "auto":
+        return backend
+    import jax
+
+    return "mjx" if any(d.platform == "gpu" for d in jax.devices()) else "c"
+
+
+@functools.lru_cache(maxsize=8)
+def _sampler(cfg: SimConfig, rest_bytes: bytes):
+    import jax
+
+    from jaxtouch.sim.randomize import sample_world
+
+    rest = np.frombuffer(rest_bytes, np.float64).reshape(-1, 3)
+    return jax.jit(jax.vmap(lambda k: sample_world(k, cfg, rest)))
+
+
+def sample_worlds(cfg: SimConfig, rest: np.ndarray, seed: int, slots, attempts):
+    """WorldParams (numpy, leading axis = world) of the given (slot, attempt) pairs."""
+    import jax
+
+    from jaxtouch.sim.randomize import world_keys
+
+    keys = world_keys(seed, np.asarray(slots), np.asarray(attempts))
+    params = _sampler(cfg, np.ascontiguousarray(rest, np.float64).tobytes())(keys)
+    return jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64 if a.dtype.kind == "f" else a.dtype), params)
+
+
+@dataclasses.dataclass
+class SimReport:
+    """What happened during a simulate call."""
+
+    n_rejected: int = 0
+    """Worlds rejected and replaced."""
+    reasons: Counter = dataclasses.field(default_factory=Counter)
+    """Rejections by reason ('unstable', 'escaped', 'overflow', 'unsettled')."""
+    mean_chunks: float = 0.0
+    """Mean control chunks simulated per accepted world."""
+
+
+def simulate(
+    object_name: str,
+    n: int,
+    seed: int = 0,
+    backend: str = "auto",
+    *,
+    workers: int | None = None,
+    batch_size: int = 256,
+    test_fraction: float = 0.2,
+    config: SimConfig | None = None,
+    progress=None,
+    report: SimReport | None = None,
+) -> Dataset:
+    """Simulate n settled configurations of an object.
+
+    Args:
+      object_name: 'rope', 'cloth' or 'softbody'.
+      n: number of configurations.
+      seed: the dataset seed; the result is deterministic for (seed, backend).
+      backend: 'c' (C MuJoCo, threads), 'mjx' (MJX with impl='warp'), or 'auto'.
+      workers: C backend threads (default: all CPU cores).
+      batch_size: MJX worlds per compiled batch.
+      test_fraction: share of configurations labelled 'test'.
+      config: simulation parameters (default: the object's preset).
+      progress: optional callable(k) told each time k worlds finish (accepted or not).
+      report: optional SimReport filled with rejection counts.
+
+    Returns:
+      The dataset; its `n_rejected` counts replaced worlds.
+    """
+    spec = get_object(object_name)
+    cfg = config or get_sim_config(object_name)
+    if n < 1:
+        raise SimulationError(f"--n must be at least 1, got {n}")
+    backend = resolve_backend(backend)
+    scene = build_scene(cfg)
+    rest = scene.rest_positions
+    workers = workers or os.cpu_count() or 1
+    report = report if report is not None else SimReport()
+
+    positions = np.zeros((n, spec.n_vertices, 3), np.float64)
+    obstacle_type = np.zeros(n, np.int64)
+    obstacle_params = np.zeros((n, 6), np.float64)
+    attempts = np.zeros(n, np.int64)
+    pending = np.arange(n)
+    chunks_used = np.zeros(n, np.int64)
+    if backend == "mjx":
+        from jaxtouch.sim.backend_mjx import MjxRunner
+
+        runner = MjxRunner(scene, batch_size)
+    while pending.size:
+        if int(attempts[pending].max()) >= cfg.max_attempts:
+            raise SimulationError(
+                f"{object_name}: a configuration failed {cfg.max_attempts} times in a row "
+                f"({dict(report.reasons)}); the simulation parameters are unstable")
+        params = sample_worlds(cfg, rest, seed, pending, attempts[pending])
+        if backend == "c":
+            from jaxtouch.sim.backend_c import simulate_c
+
+            x, codes, chunks = simulate_c(scene, params, workers=workers, progress=progress)
+        else:
+            x, codes, chunks = runner.run(params, progress=progress)
+        ok = codes == status.OK
+        done = pending[ok]
+        positions[done] = x[ok]
+        obstacle_type[done] = params.obstacle_type[ok]
+        obstacle_params[done] = np.concatenate([params.obstacle_pos, params.obstacle_size], axis=-1)[ok]
+        chunks_used[done] = chunks[ok]
+        for code in codes[~ok]:
+            report.reasons[status.NAMES[int(code)]] += 1
+        report.n_rejected += int(np.sum(~ok))
+        attempts[pending[~ok]] += 1
+        pending = pending[~ok]
+    report.mean_chunks = float(chunks_used.mean())
+
+    from jaxtouch.sim.severity import severity_batch
+
+    occluded, area = severity_batch(positions, rest, cfg)
+    sim_params = cfg.to_dict()
+    sim_params.update(backend=backend, rejected_by_reason=dict(report.reasons),
+                      mean_settle_time=report.mean_chunks * cfg.chunk_time)
+    return Dataset(
+        object=object_name,
+        positions=positions.astype(np.float32),
+        rest_positions=rest.astype(np.float32),
+        severity=np.asarray(occluded, np.float32),
+        area_ratio=np.asarray(area, np.float32),
+        split=split_labels(n, test_fraction, seed),
+        obstacle_type=obstacle_type,
+        obstacle_names=OBSTACLE_NAMES,
+        obstacle_params=obstacle_params.astype(np.float32),
+        seed=int(seed),
+        backend=backend,
+        n_rejected=report.n_rejected,
+        sim_params=sim_params,
+    )
