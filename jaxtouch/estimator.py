@@ -139,6 +139,23 @@ class Estimator:
         belief = self._jitted_belief(self.params, self.touches(vertex_ids, positions))
         return Belief(mean=np.asarray(belief.mean), variance=np.asarray(belief.variance))
 
+    def next_touch(self, touches_or_belief, policy: str = "learned", **kwargs):
+        """Where to touch next: delegates to `jaxtouch.robot.next_touch` (added by issue #6).
+
+        Args:
+          touches_or_belief: the touches so far, a `(vertex_ids, positions)` pair (or a
+            `jaxtouch.robot.TouchSet`), or a Belief (policy 'variance' only).
+          policy: 'learned' (default), 'variance', 'gp' or 'random'.
+          **kwargs: `key`, `touches`, `acquisition_path` of `jaxtouch.robot.next_touch`.
+
+        Returns:
+          A `jaxtouch.robot.Suggestion`: `.vertex`, `.score`, `.grid_index`, the ranked
+          `.candidates` with their `.scores`, and the `.belief` it was decided from.
+        """
+        from jaxtouch.robot import next_touch
+
+        return next_touch(self, touches_or_belief, policy, **kwargs)
+
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike) -> "Estimator":
         """Rebuild an estimator from a checkpoint directory: config.json says everything."""

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import os
@@ -360,8 +361,10 @@ def decision_fn(ensemble, spec: ObjectSpec) -> Callable:
     n = spec.n_vertices
 
     def decide(params, policy, touches, key):
-        belief = ensemble.belief(params, touches)
-        scores = policy.scores(PolicyContext(belief=belief, touches=touches, grid=grid), key)
+        belief_fn = functools.partial(ensemble.belief, params)
+        belief = belief_fn(touches)
+        ctx = PolicyContext(belief=belief, touches=touches, grid=grid, belief_fn=belief_fn)
+        scores = policy.scores(ctx, key)
         return belief, jnp.where(touches.touched(n), -jnp.inf, scores)
 
     return decide
