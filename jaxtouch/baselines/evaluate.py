@@ -39,6 +39,9 @@ def _errors_at_budget(spec: ObjectSpec, budget: int, key, truth, idw_power, gp_p
     return jnp.mean(per_config, axis=1).T
 
 
+_errors_at_budget_jit = jax.jit(_errors_at_budget, static_argnums=(0, 1))
+
+
 def baseline_errors(
     dataset: Dataset,
     idw_power: float,
@@ -70,10 +73,9 @@ def baseline_errors(
         raise DatasetError(f"the {dataset.object} dataset has no test configurations to evaluate on")
     truth = jnp.asarray(test.positions)
     seeds = jnp.arange(n_seeds)
-    evaluate = jax.jit(_errors_at_budget, static_argnums=(0, 1))
     per_seed = {m: [] for m in METHODS}
     for budget in budgets:
-        errors = np.asarray(evaluate(spec, budget, key, truth, idw_power, gp_params, seeds))
+        errors = np.asarray(_errors_at_budget_jit(spec, budget, key, truth, idw_power, gp_params, seeds))
         for m, e in zip(METHODS, errors):
             per_seed[m].append(e.tolist())
     result = {"budgets": list(budgets), "n_seeds": n_seeds, "n_configs": len(test)}

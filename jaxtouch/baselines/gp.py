@@ -250,6 +250,10 @@ def _optimize(spec: ObjectSpec, steps: int, learning_rate: float, init: GPParams
     return with_logs(logs), history, -loss(logs)
 
 
+# The whole fit is one compiled call; module level, so repeated fits of a shape reuse it.
+_optimize_jit = jax.jit(_optimize, static_argnums=(0, 1, 2))
+
+
 def fit_gp_kernels(train_dataset: Dataset, key: PRNGKeyArray, config: GPFitConfig = GPFitConfig()) -> dict[str, GPKernelFit]:
     """Fit every kernel family of `config` by marginal likelihood on the train split.
 
@@ -267,11 +271,10 @@ def fit_gp_kernels(train_dataset: Dataset, key: PRNGKeyArray, config: GPFitConfi
     spec = train_dataset.spec
     positions = train_positions(train_dataset)
     _, touches = sample_touch_sets(key, positions, spec, config.n_sets)
-    optimize = jax.jit(_optimize, static_argnums=(0, 1, 2))
     fits = {}
     for name in config.kernels:
         init = initial_params(train_dataset, name, config.init_lengthscale)
-        params, history, final = optimize(spec, config.steps, config.learning_rate, init, touches)
+        params, history, final = _optimize_jit(spec, config.steps, config.learning_rate, init, touches)
         if not np.isfinite(float(final)):
             raise JaxtouchError(f"GP fit with the {name} kernel diverged (non-finite likelihood)")
         fits[name] = GPKernelFit(params=params, history=np.asarray(history), log_likelihood=float(final))

@@ -93,6 +93,9 @@ def _power_errors(spec: ObjectSpec, key, positions, powers, n_sets: int):
     return jax.lax.map(error_at, powers)
 
 
+_power_errors_jit = jax.jit(_power_errors, static_argnums=(0, 4))
+
+
 def idw_power_errors(train_dataset: Dataset, config: IDWFitConfig = IDWFitConfig()) -> dict[float, float]:
     """The paper's error E of each candidate power, averaged over random train touch sets.
 
@@ -107,7 +110,7 @@ def idw_power_errors(train_dataset: Dataset, config: IDWFitConfig = IDWFitConfig
     spec = train_dataset.spec
     positions = train_positions(train_dataset)
     powers = jnp.asarray(config.powers, jnp.float32)
-    errors = jax.jit(_power_errors, static_argnums=(0, 4))(
+    errors = _power_errors_jit(
         spec, jax.random.PRNGKey(config.seed), positions, powers, config.n_sets
     )
     return {float(p): float(e) for p, e in zip(config.powers, np.asarray(errors))}

@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -77,7 +78,9 @@ def save_baselines(path: str | os.PathLike, idw_power: float, gp_params: GPParam
         },
         "meta": meta,
     }
-    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    text = json.dumps(document, indent=2, allow_nan=False)
+    # One line per list of numbers keeps the file readable by eye.
+    text = re.sub(r"\[\s+([-+.\deE,\s]*?)\s+\]", lambda m: "[" + re.sub(r",\s+", ", ", m.group(1)) + "]", text) + "\n"
     path = Path(path)
     with atomic_path(path) as tmp:
         tmp.write_text(text)
