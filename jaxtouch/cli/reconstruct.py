@@ -1,0 +1,40 @@
+"""`jaxtouch reconstruct`: the mesh and its per-vertex uncertainty from a touches file.
+
+    jaxtouch reconstruct --model cloth --touches touches.csv --out mesh.ply
+
+Writes `.ply` (per-vertex `variance` property) or `.obj` (variance-coloured vertices plus
+a `<name>.variance.csv` sidecar), atomically: on any error no output file is left.
+Prints one summary line.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from jaxtouch.cli import _robot
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("reconstruct", help="reconstruct the mesh from a touches file and export it",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _robot.add_model_args(p)
+    _robot.add_touches_args(p)
+    p.add_argument("--out", type=Path, required=True, help="output mesh, .ply or .obj")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from jaxtouch import mesh
+    from jaxtouch.errors import UnknownNameError
+
+    if args.out.suffix.lower() not in mesh.FORMATS:  # before any work, so nothing is half-done
+        raise UnknownNameError(f"unknown mesh format {args.out.suffix or '(none)'!r} for {args.out}; use .ply or .obj")
+    estimator, touches = _robot.load_model_and_touches(args)
+    belief = estimator.reconstruct(touches.vertex_ids, touches.positions)
+    files = mesh.export(args.out, estimator.spec, belief.mean, belief.variance)
+    print(
+        f"{', '.join(map(str, files))}: {estimator.spec.name}, {int(touches.counts.sum())} touches on "
+        f"{len(touches)} vertices, variance mean {belief.variance.mean():.3g} max {belief.variance.max():.3g}"
+    )
+    return 0

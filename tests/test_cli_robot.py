@@ -1,0 +1,164 @@
+"""The robot-facing CLI: reconstruct, next-touch, render; every bad input fails safely.
+
+Each bad input must give exit status 2, exactly one line on stderr
+(`jaxtouch: error: ...`) and no output file (nor a temp file) left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxtouch import data, mesh
+from jaxtouch.cli import main
+from robot_models import session_models
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    return session_models(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def model(models):
+    return str(models["cloth"]["estimator"])
+
+
+@pytest.fixture(scope="module")
+def acq(models):
+    return str(models["cloth"]["acquisition"])
+
+
+@pytest.fixture()
+def touches(tmp_path):
+    truth = data.synthetic("cloth", 2, seed=5).positions[0]
+    ids = [0, 19, 210, 399, 210]
+    path = tmp_path / "touches.csv"
+    path.write_text("vertex,x,y,z\n" + "".join(f"{v},{x:.5f},{y:.5f},{z:.5f}\n" for v, (x, y, z) in zip(ids, truth[ids])))
+    return path
+
+
+def run_cli(capsys, *argv):
+    status = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def test_reconstruct_ply_and_obj(tmp_path, capsys, model, touches):
+    status, out, err = run_cli(capsys, "reconstruct", "--model", model, "--touches", touches, "--out", tmp_path / "m.ply")
+    assert status == 0 and err == "" and "4 vertices" in out and "5 touches" in out
+    positions, variance, faces = mesh.load_ply(tmp_path / "m.ply")
+    assert positions.shape == (400, 3) and variance.shape == (400,) and faces.shape == (722, 3)
+    assert np.all(np.isfinite(positions)) and np.all(variance >= 0)
+    status, _, _ = run_cli(capsys, "reconstruct", "--model", model, "--touches", touches, "--out", tmp_path / "m.obj")
+    assert status == 0 and (tmp_path / "m.variance.csv").is_file()
+
+
+def test_reconstruct_zero_touches(tmp_path, capsys, model):
+    (tmp_path / "none.csv").write_text("vertex,x,y,z\n")
+    status, out, _ = run_cli(capsys, "reconstruct", "--model", model, "--touches", tmp_path / "none.csv", "--out", tmp_path / "m.ply")
+    assert status == 0 and "0 touches" in out
+
+
+def test_next_touch_json(tmp_path, capsys, model, acq, touches):
+    status, out, err = run_cli(capsys, "next-touch", "--model", model, "--touches", touches, "--acquisition", acq,
+                               "--top", 3, "--out", tmp_path / "next.json")
+    assert status == 0 and err == ""
+    doc = json.loads(out)
+    assert doc == json.loads((tmp_path / "next.json").read_text())
+    assert doc["policy"] == "learned" and len(doc["candidates"]) == 3 and doc["touches"] == 5
+    assert doc["vertex"] not in (0, 19, 210, 399) and doc["candidates"][0]["vertex"] == doc["vertex"]
+    assert len(doc["grid_index"]) == 2 and 0 <= doc["grid_index"][0] < 20
+    status, out, _ = run_cli(capsys, "next-touch", "--model", model, "--touches", touches, "--policy", "variance")
+    assert status == 0 and json.loads(out)["policy"] == "variance"
+
+
+def test_render(tmp_path, capsys, model, acq, touches):
+    status, out, _ = run_cli(capsys, "render", "--model", model, "--touches", touches, "--acquisition", acq, "--out", tmp_path / "v.png")
+    assert status == 0 and "next touch vertex" in out
+    assert (tmp_path / "v.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def corrupt_copy(src, dst, how):
+    shutil.copytree(src, dst)
+    if how == "params":
+        for root, _, files in os.walk(dst / "params"):
+            for f in files:
+                with open(os.path.join(root, f), "r+b") as fh:
+                    fh.truncate(max(0, os.path.getsize(os.path.join(root, f)) // 3))
+    elif how == "config":
+        (dst / "config.json").write_text('{"kind": "estimator", "object": "cloth"')
+    elif how == "grid":  # a checkpoint that claims the rope but holds cloth parameters
+        cfg = json.loads((dst / "config.json").read_text())
+        cfg["object"], cfg["model"]["grid_shape"] = "rope", [40, 1]
+        (dst / "config.json").write_text(json.dumps(cfg))
+    return dst
+
+
+BAD = {
+    "missing touches file": ("touches", None, "not found"),
+    "malformed touches file": ("touches", "vertex;x;y;z\n1;2;3;4\n", "header"),
+    "empty touches file": ("touches", "", "empty"),
+    "NaN position": ("touches", "vertex,x,y,z\n3,0,NaN,0\n", "NaN or infinite"),
+    "infinite position": ("touches", "vertex,x,y,z\n3,0,0,-inf\n", "NaN or infinite"),
+    "vertex out of range": ("touches", "vertex,x,y,z\n400,0,0,0\n", "out of range"),
+    "grid index of the wrong dimension": ("touches", "i,j,k,x,y,z\n1,2,3,0,0,0\n", "needs 2"),
+    "touches recorded on another object": ("touches", '{"object": "rope", "touches": []}', "recorded on 'rope'"),
+    "unknown model name": ("model", "towel", "unknown estimator"),
+    "missing checkpoint": ("model", "missing", "checkpoint not found"),
+    "corrupt checkpoint params": ("model", "params", "checkpoint|restore|params"),
+    "corrupt checkpoint config": ("model", "config", "config"),
+    "checkpoint grid does not match": ("model", "grid", "grid|match|shape|rope"),
+}
+
+
+@pytest.mark.parametrize("command", ["reconstruct", "next-touch", "render"])
+@pytest.mark.parametrize("case", list(BAD), ids=lambda c: c.replace(" ", "_"))
+def test_bad_input_fails_safely(tmp_path, capsys, model, acq, touches, command, case):
+    kind, value, message = BAD[case]
+    model_arg, touches_arg = model, touches
+    if kind == "touches":
+        touches_arg = tmp_path / ("bad.json" if value and value.startswith("{") else "bad.csv")
+        if value is not None:
+            touches_arg.write_text(value)
+    elif value == "towel":
+        model_arg = "towel"
+    elif value == "missing":
+        model_arg = str(tmp_path / "no_such_checkpoint")
+    else:
+        model_arg = str(corrupt_copy(Path(model), tmp_path / f"ck_{value}", value))
+    outdir = tmp_path / "out"
+    outdir.mkdir()
+    out = outdir / {"reconstruct": "m.ply", "next-touch": "n.json", "render": "v.png"}[command]
+    extra = ["--acquisition", acq] if command != "reconstruct" else []
+    status, stdout, err = run_cli(capsys, command, "--model", model_arg, "--touches", touches_arg, "--out", out, *extra)
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("jaxtouch: error: "), err
+    assert re.search(message, lines[0]), lines[0]
+    assert list(outdir.iterdir()) == [], "an output or temp file was left behind"
+
+
+def test_unknown_output_format_writes_nothing(tmp_path, capsys, model, touches):
+    status, _, err = run_cli(capsys, "reconstruct", "--model", model, "--touches", touches, "--out", tmp_path / "m.stl")
+    assert status == 2 and "use .ply or .obj" in err and not (tmp_path / "m.stl").exists()
+
+
+def test_console_entry_point_exit_status(tmp_path, model):
+    """The installed command, as a robot's script would call it: exit 2 and one stderr line."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text("vertex,x,y,z\n1,0,nan,0\n")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-m", "jaxtouch", "reconstruct", "--model", model, "--touches", str(bad),
+                        "--out", str(tmp_path / "m.ply")], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [f"jaxtouch: error: {bad}: touch 0 (vertex 1) has a NaN or infinite position"]
+    assert not (tmp_path / "m.ply").exists()
