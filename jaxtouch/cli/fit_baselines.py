@@ -44,6 +44,17 @@ def _sha256(path) -> str:
     return digest.hexdigest()
 
 
+def _display_path(path) -> str:
+    """The dataset path relative to the source tree when it lies inside it (shipped data)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def _int_list(text: str, flag: str) -> tuple[int, ...]:
     from jaxtouch.errors import JaxtouchError
 
@@ -99,7 +110,7 @@ def run(args) -> int:
         "object": spec.name,
         "jaxtouch_version": jaxtouch.__version__,
         "dataset": {
-            "path": str(path),
+            "path": _display_path(path),
             "sha256": _sha256(path),
             "backend": dataset.backend,
             "seed": dataset.seed,
