@@ -19,19 +19,23 @@ import numpy as np
 
 
 def desired_velocity(params, t, xp=np):
-    """(P, 3) velocity each action asks of its grabbed vertices at time t, and (P,) activity.
+    """(P, 3) velocity each action asks of its grabbed vertices at time t, and (P, 3) drive mask.
 
-    See `randomize.py` for the profile: a half-sine horizontal carry by D, a lift to H and
-    back, and a net press down by P, all over the window [t0, t0 + T].
+    See `randomize.py` for the profile: a half-sine horizontal carry by D, a lift to H, and a
+    net press down by P, over the window [t0, t0 + T]. The way down after a lift is not
+    driven (mask 0 on z): the carried region is let go vertically and falls onto whatever is
+    below, since driving it down would push it through the floor where it lands early.
     """
     T = params.duration
     u = (t - params.t0) / T
     active = (u >= 0.0) & (u < 1.0)
     s, c = xp.sin(np.pi * u), xp.cos(np.pi * u)
     horizontal = params.displacement * (np.pi / (2.0 * T) * s)[:, None]
-    vertical = params.lift * (np.pi / T) * c - params.press * (np.pi / (2.0 * T)) * s
+    vertical = params.lift * (np.pi / T) * xp.maximum(c, 0.0) - params.press * (np.pi / (2.0 * T)) * s
     v = xp.concatenate([horizontal, vertical[:, None]], axis=-1)
-    return xp.where(active[:, None], v, 0.0), active
+    drive_z = (c > 0.0) | (params.press > 0.0)
+    mask = xp.stack([active, active, active & drive_z], axis=-1).astype(v.dtype)
+    return v * mask, mask
 
 
 def grab_velocity(params, t, qvel, xp=np):
@@ -44,13 +48,13 @@ def grab_velocity(params, t, qvel, xp=np):
       xp: the array namespace.
 
     Returns:
-      (3N,) velocities: unchanged where no action is active, blended to the weighted mean of
-      the active actions' desired velocities where one is.
+      (3N,) velocities: unchanged where no action drives a vertex (per axis), blended to the
+      weighted mean of the driving actions' desired velocities where one does.
     """
-    v_des, active = desired_velocity(params, t, xp)
-    w = params.weights * active[:, None]                               # (P, N)
-    total = xp.sum(w, axis=0)                                          # (N,)
-    target = (w.T @ v_des) / xp.maximum(total, 1e-12)[:, None]         # (N, 3)
-    g = xp.minimum(total, 1.0)[:, None]
+    v_des, mask = desired_velocity(params, t, xp)
+    w = params.weights[:, :, None] * mask[:, None, :]                  # (P, N, 3)
+    total = xp.sum(w, axis=0)                                          # (N, 3)
+    target = xp.sum(w * v_des[:, None, :], axis=0) / xp.maximum(total, 1e-12)
+    g = xp.minimum(total, 1.0)
     v = qvel.reshape(-1, 3)
     return (v + g * (target - v)).reshape(-1)

@@ -55,6 +55,9 @@ def scene_xml(cfg: SimConfig) -> str:
     if cfg.dim == 2:
         elastic += ' elastic2d="both"'
     selfcollide = "auto" if cfg.selfcollide else "none"
+    # A 1D flex's elasticity gives bending but little stretch resistance (a 3e4 Pa rod of 1 cm
+    # stretched 1.5x under a push); equality constraints on its edges keep the rope's length.
+    edge_equality = ' equality="true"' if cfg.dim == 1 else ""
     park = [f"{PARK_DISTANCE + 5 * k} {PARK_DISTANCE} 0" for k in range(3)]
     return f"""
 <mujoco model="jaxtouch_{cfg.object}">
@@ -77,7 +80,7 @@ def scene_xml(cfg: SimConfig) -> str:
               spacing="{cfg.spacing} {cfg.spacing} {cfg.spacing}" pos="0 0 0"
               radius="{cfg.radius}" dim="{cfg.dim}" mass="{cfg.mass}">
       <elasticity {elastic}/>
-      <edge damping="{cfg.edge_damping}"/>
+      <edge damping="{cfg.edge_damping}"{edge_equality}/>
       <contact selfcollide="{selfcollide}" condim="3" solref="0.01 1" friction="{cfg.friction}"/>
     </flexcomp>
   </worldbody>

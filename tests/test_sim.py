@@ -1,0 +1,152 @@
+"""Tests of jaxtouch.sim with the C MuJoCo backend (tiny batches, short horizons)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from jaxtouch import data
+from jaxtouch.cli import main
+from jaxtouch.errors import DatasetError
+from jaxtouch.sim import build_scene, get_sim_config, sample_worlds, simulate, status
+from jaxtouch.sim import backend_c
+from jaxtouch.sim.core import SimulationError
+from jaxtouch.sim.forces import grab_velocity
+from jaxtouch.sim.severity import severity_batch
+
+SPACING_TOL = 1e-9
+"""Rest mesh spacing vs the config, metres (exact up to float rounding)."""
+XP_TOL = 1e-6
+"""numpy vs jax.numpy evaluation of the shared grab formula (float32 vs float64)."""
+SEVERITY_TOL = 0.03
+"""Occluded fraction of an analytic half-fold vs its exact value (boundary rows)."""
+
+
+def _world(params, i):
+    return jax.tree_util.tree_map(lambda a: a[i], params)
+
+
+@pytest.mark.parametrize("name", ["rope", "cloth", "softbody"])
+def test_scene_rest_mesh_matches_grid(name):
+    cfg = get_sim_config(name)
+    scene = build_scene(cfg)
+    rest = scene.rest_positions.reshape(*cfg.count, 3)
+    assert rest.shape[:3] == cfg.count
+    # Vertex ids are C order over the grid: neighbours along the first axis differ in x only.
+    step = rest[1] - rest[0]
+    np.testing.assert_allclose(step[..., 0], cfg.spacing, atol=SPACING_TOL)
+    np.testing.assert_allclose(step[..., 1:], 0.0, atol=SPACING_TOL)
+    assert np.isclose(scene.vertex_mass.sum(), cfg.mass)
+
+
+@pytest.mark.parametrize("name", ["rope", "cloth", "softbody"])
+def test_c_backend_steps_each_object(name):
+    cfg = get_sim_config(name).replace(crumple_time=0.2, max_time=0.2)
+    scene = build_scene(cfg)
+    params = sample_worlds(cfg, scene.rest_positions, seed=3, slots=[0], attempts=[0])
+    m = scene.model()
+    d = mujoco.MjData(m)
+    x, code, chunks, _ = backend_c.run_world(m, d, scene, _world(params, 0))
+    assert chunks == cfg.max_chunks
+    assert code == status.UNSETTLED            # 0.2 s is too short to settle: detected, not assumed
+    assert np.all(np.isfinite(x))
+    start = scene.rest_positions + params.qpos0[0].reshape(-1, 3)
+    assert np.max(np.linalg.norm(x - start, axis=-1)) > 0.01   # it moved (fell, was pushed)
+
+
+def test_rope_settles_slow_finite_and_deterministic():
+    ds = simulate("rope", 2, seed=11, backend="c", workers=1)
+    cfg = get_sim_config("rope")
+    assert ds.positions.shape == (2, 40, 3)
+    assert np.all(np.isfinite(ds.positions))
+    assert np.all(ds.positions[..., 2] > 0.0)                          # on or above the floor
+    # Re-run the accepted worlds: at the reported settling point every vertex is slow.
+    scene = build_scene(cfg)
+    m = scene.model()
+    d = mujoco.MjData(m)
+    attempts = np.zeros(2, np.int64)   # n_rejected == 0 below, so every slot used attempt 0
+    assert ds.n_rejected == 0
+    params = sample_worlds(cfg, scene.rest_positions, 11, np.arange(2), attempts)
+    for i in range(2):
+        x, code, _, _ = backend_c.run_world(m, d, scene, _world(params, i))
+        assert code == status.OK
+        speed = np.linalg.norm(d.qvel.reshape(-1, 3), axis=-1).max()
+        assert speed < cfg.settle_speed
+        np.testing.assert_array_equal(x.astype(np.float32), ds.positions[i])
+    again = simulate("rope", 2, seed=11, backend="c", workers=2)
+    np.testing.assert_array_equal(again.positions, ds.positions)
+
+
+def test_rejected_worlds_are_replaced(monkeypatch):
+    real = backend_c.simulate_c
+    calls = []
+
+    def flaky(scene, params, workers=1, progress=None):
+        x, codes, chunks = real(scene, params, workers=workers, progress=progress)
+        if not calls:                                  # the first batch: world 0 "blows up"
+            codes = codes.copy()
+            codes[0] = status.UNSTABLE
+        calls.append(len(codes))
+        return x, codes, chunks
+
+    monkeypatch.setattr(backend_c, "simulate_c", flaky)
+    ds = simulate("rope", 2, seed=5, backend="c", workers=1)
+    assert calls == [2, 1]                             # only the rejected slot was re-simulated
+    assert ds.n_rejected == 1 and ds.sim_params["rejected_by_reason"] == {"unstable": 1}
+    assert len(ds) == 2 and np.all(np.isfinite(ds.positions))
+
+
+def test_worlds_that_never_settle_raise():
+    cfg = get_sim_config("rope").replace(crumple_time=0.1, max_time=0.1, max_attempts=2)
+    with pytest.raises(SimulationError, match="failed 2 times"):
+        simulate("rope", 1, seed=0, backend="c", config=cfg)
+
+
+def test_grab_formula_same_in_numpy_and_jax():
+    cfg = get_sim_config("cloth")
+    scene = build_scene(cfg)
+    params = sample_worlds(cfg, scene.rest_positions, 0, [0], [0])
+    world = _world(params, 0)
+    qvel = np.random.default_rng(0).normal(size=3 * cfg.n_vertices)
+    for t in (0.0, float(world.t0[0]) + 0.3 * float(world.duration[0]), float(world.t0[1]) + 0.7 * float(world.duration[1])):
+        ref = grab_velocity(world, t, qvel)
+        jw = jax.tree_util.tree_map(jnp.asarray, world)
+        out = grab_velocity(jw, t, jnp.asarray(qvel), xp=jnp)
+        np.testing.assert_allclose(np.asarray(out), ref, atol=XP_TOL)
+    assert not np.allclose(grab_velocity(world, float(world.t0[0]) + 0.3 * float(world.duration[0]), qvel), qvel)
+
+
+def test_severity_higher_for_folded_sheet():
+    cfg = get_sim_config("cloth")
+    rest = build_scene(cfg).rest_positions
+    flat = rest.copy()
+    flat[:, 2] = 0.01
+    # Fold the sheet in half along x: the far half is mirrored on top of the near half.
+    folded = flat.copy()
+    far = folded[:, 0] > 0
+    folded[far, 0] = -folded[far, 0]
+    folded[far, 2] = 0.01 + 4 * cfg.radius
+    occluded, area = severity_batch(np.stack([flat, folded]), rest, cfg)
+    occluded, area = np.asarray(occluded), np.asarray(area)
+    assert occluded[0] == 0.0
+    np.testing.assert_allclose(occluded[1], 0.5, atol=SEVERITY_TOL)   # the bottom half is hidden
+    np.testing.assert_allclose(area[0], 1.0, atol=1e-6)
+    assert area[1] < 0.6
+
+
+def test_cli_simulate_and_bad_file(tmp_path, capsys):
+    out = tmp_path / "rope.npz"
+    assert main(["simulate", "--object", "rope", "--n", "2", "--seed", "1", "--backend", "c",
+                 "--workers", "1", "--out", str(out)]) == 0
+    ds = data.load(out)
+    assert len(ds) == 2 and ds.backend == "c" and ds.object == "rope"
+    assert set(ds.split) <= {"train", "test"}
+    assert main(["simulate", "--object", "rope", "--n", "0", "--backend", "c", "--out", str(out)]) == 2
+    assert "jaxtouch: error: --n must be at least 1" in capsys.readouterr().err
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(out.read_bytes()[:200])
+    with pytest.raises(DatasetError, match="not a readable"):
+        data.load(bad)
