@@ -205,6 +205,9 @@ def load(name_or_path: str | os.PathLike) -> Estimator:
     path = Path(text)
     if path.exists():
         return Estimator.from_checkpoint(path)
+    obj, _, arch = text.strip("/").partition("/")
+    if obj in OBJECTS and arch and "/" not in arch:
+        raise UnknownNameError(f"unknown architecture {arch!r} in {text!r}; known: {', '.join(ARCHS)}")
     looks_like_path = os.sep in text or text.startswith(".") or isinstance(name_or_path, os.PathLike)
     if looks_like_path:
         raise CheckpointError(f"checkpoint not found: {path}")
