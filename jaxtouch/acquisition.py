@@ -23,7 +23,7 @@ cross-entropy between predicted and oracle orderings) weights what the policy ac
 uses, the ordering of candidates within a state.
 
 Example:
-    >>> params, history = train(spec, belief_fn, train_vertices, AcquisitionConfig(),
+    >>> params, history = train(spec, est.ensemble.belief, est.params, train_vertices, AcquisitionConfig(),
     ...                         TRAIN_PRESETS["default"], jax.random.key(0))   # doctest: +SKIP
     >>> save("checkpoints/cloth/acquisition", params, AcquisitionConfig(), meta={"object": "cloth"})
 """
@@ -31,6 +31,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from pathlib import Path
@@ -49,6 +50,7 @@ from jaxtouch.errors import CheckpointError, JaxtouchError, UnknownNameError
 from jaxtouch.metrics import mean_vertex_error
 from jaxtouch.objects import ObjectSpec
 from jaxtouch.rollout import BeliefFn, PolicyContext, rollout
+from jaxtouch.types import Belief, Touches
 
 BASE_FEATURES = (
     "mean_x", "mean_y", "mean_z", "log_variance", "grid_0", "grid_1", "grid_2",
@@ -204,7 +206,7 @@ def collect(
     policy = EpsilonGreedy(params=params, epsilon=jnp.asarray(epsilon, jnp.float32), config=config)
 
     def record(ctx: PolicyContext):
-        errors = oracle.candidate_errors(belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, oracle_batch_size)
+        errors = oracle.candidate_errors(ctx.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, oracle_batch_size)
         current = mean_vertex_error(ctx.belief.mean, ctx.truth.vertices)
         change = 100.0 * (errors - current) / jnp.maximum(current, 1e-9)
         return features(ctx, config), change, ~ctx.touched()
@@ -255,7 +257,8 @@ def fit(params, opt_state, buffer: Transitions, n_filled, key, *, config: Acquis
 
 def train(
     spec: ObjectSpec,
-    belief_fn: BeliefFn,
+    belief: Callable[[Any, Touches], Belief],
+    belief_params,
     train_vertices: Float[Array, "n N 3"] | np.ndarray,
     config: AcquisitionConfig,
     train_config: TrainConfig,
@@ -272,7 +275,10 @@ def train(
 
     Args:
       spec: the object.
-      belief_fn: pure `Touches -> Belief` of the trained estimator.
+      belief: pure `(belief_params, touches) -> Belief`, e.g. `estimator.ensemble.belief`.
+        The estimator's parameters travel as a jit argument rather than as constants
+        baked into the compiled program (megabytes on cloth).
+      belief_params: its parameters, e.g. `estimator.params`.
       train_vertices: training configurations (n, N, 3), never the test split.
       config: the network and its features.
       train_config: the schedule.
@@ -304,8 +310,8 @@ def train(
         valid=jnp.zeros((capacity, n), bool),
     )
     collect_jit = jax.jit(
-        lambda p, eps, v, k: collect(
-            p, eps, v, k, belief_fn=belief_fn, spec=spec, config=config, budget=budget,
+        lambda bp, p, eps, v, k: collect(
+            p, eps, v, k, belief_fn=functools.partial(belief, bp), spec=spec, config=config, budget=budget,
             oracle_batch_size=train_config.oracle_batch_size, rollout_batch_size=train_config.rollout_batch_size,
         )
     )
@@ -325,7 +331,7 @@ def train(
         k_pick, k_collect, k_fit = jax.random.split(k_round, 3)
         pick = jax.random.permutation(k_pick, n_train)[:per_round]
         epsilon = 1.0 if r == 0 else train_config.epsilon
-        transitions, errors = collect_jit(params, epsilon, train_vertices[pick], k_collect)
+        transitions, errors = collect_jit(belief_params, params, epsilon, train_vertices[pick], k_collect)
         buffer = insert(buffer, transitions, filled)
         filled += transitions.targets.shape[0]
         params, opt_state, stats = fit_jit(params, opt_state, buffer, filled, k_fit)

@@ -8,7 +8,8 @@ Each policy is a small frozen pytree with
 `jaxtouch.rollout.choose` masks touched vertices to -inf and takes the argmax, so no
 policy can choose a touched vertex. Parameters (GP hyperparameters, network weights) are
 pytree leaves, so a policy can be passed through `jax.jit` as an argument and swapping
-weights does not recompile; functions (the belief function) are static fields.
+weights does not recompile. The oracle reconstructs through the rollout's own belief
+function (`ctx.belief_fn`), so it always scores with the estimator being evaluated.
 
 | name | chooses | after |
 |---|---|---|
@@ -32,10 +33,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from jaxtouch import acquisition, oracle
+from jaxtouch import acquisition, baselines, oracle
 from jaxtouch.errors import JaxtouchError, UnknownNameError
 from jaxtouch.objects import ObjectSpec
-from jaxtouch.rollout import BeliefFn, PolicyContext
+from jaxtouch.rollout import PolicyContext
 
 
 @flax.struct.dataclass
@@ -74,8 +75,6 @@ class GPVariancePolicy:
     needs_truth: ClassVar[bool] = False
 
     def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
-        from jaxtouch import baselines  # the GP baseline module (issue 4, part 1)
-
         _, variance = baselines.gp_posterior(self.gp_params, self.spec, ctx.touches)
         return variance
 
@@ -99,9 +98,9 @@ class LearnedPolicy:
 @flax.struct.dataclass
 class OraclePolicy:
     """The EER oracle: for every candidate at once, reconstruct with its touch added and
-    measure the true error; touch the best. Uses ground truth (ctx.truth)."""
+    measure the true error; touch the best. Uses ground truth (ctx.truth) and reconstructs
+    with the rollout's own belief function (ctx.belief_fn)."""
 
-    belief_fn: BeliefFn = flax.struct.field(pytree_node=False)
     batch_size: int | None = flax.struct.field(pytree_node=False, default=None)
     """Candidates reconstructed at once; None: all N."""
     name: ClassVar[str] = "oracle"
@@ -110,7 +109,7 @@ class OraclePolicy:
     def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
         if ctx.truth is None:
             raise JaxtouchError("the oracle policy needs ground truth in its context")
-        errors = oracle.candidate_errors(self.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, self.batch_size)
+        errors = oracle.candidate_errors(ctx.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, self.batch_size)
         return -errors
 
 
@@ -123,7 +122,6 @@ def make(
     name: str,
     spec: ObjectSpec,
     *,
-    belief_fn: BeliefFn | None = None,
     gp_params: Any = None,
     acquisition_path=None,
     oracle_batch_size: int | None = None,
@@ -133,8 +131,8 @@ def make(
     Args:
       name: one of `POLICIES` ('random', 'gp', 'variance', 'learned', 'oracle').
       spec: the object.
-      belief_fn: the estimator's belief function (needed by 'oracle').
-      gp_params: GP hyperparameters for 'gp'; None loads the object's fitted baselines.
+      gp_params: GP hyperparameters for 'gp'; None loads the object's fitted baselines
+        (`checkpoints/<object>/baselines.json`).
       acquisition_path: checkpoint directory for 'learned'; None loads the shipped
         `checkpoints/<object>/acquisition/`.
       oracle_batch_size: candidates the oracle reconstructs at once (None: all).
@@ -150,16 +148,12 @@ def make(
         return EnsembleVariancePolicy()
     if name == "gp":
         if gp_params is None:
-            from jaxtouch import baselines
-
-            _, gp_params, _ = baselines.load_baselines(spec.name)
+            gp_params = baselines.load_baselines(spec.name).gp_params
         return GPVariancePolicy(gp_params=gp_params, spec=spec)
     if name == "learned":
         params, config, _ = acquisition.load(acquisition_path or acquisition.default_path(spec.name))
         return LearnedPolicy(params=params, config=config)
-    if belief_fn is None:
-        raise JaxtouchError("the oracle policy needs the estimator's belief function")
-    return OraclePolicy(belief_fn=belief_fn, batch_size=oracle_batch_size)
+    return OraclePolicy(batch_size=oracle_batch_size)
 
 
 def parse_names(text: str) -> list[str]:

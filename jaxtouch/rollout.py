@@ -24,11 +24,14 @@ Example:
 
 from __future__ import annotations
 
+import functools
+import time
 from typing import Any, Callable
 
 import flax.struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from jaxtouch.errors import JaxtouchError
@@ -64,6 +67,9 @@ class PolicyContext:
     """The touches made so far (padded to the budget)."""
     grid: Float[Array, "N d"]
     """Normalized grid coordinates of the vertices, in [0, 1]."""
+    belief_fn: BeliefFn = flax.struct.field(pytree_node=False)
+    """The rollout's belief function, so the oracle reconstructs with exactly the
+    estimator the rollout uses (a deployable policy may use it for look-ahead too)."""
     truth: Truth | None = None
     """Ground truth, for the oracle only."""
 
@@ -159,7 +165,8 @@ def rollout(
 
     def policy_step(carry, step):
         touches, belief = carry
-        ctx = PolicyContext(belief=belief, touches=touches, grid=grid, truth=truth if show_truth else None)
+        ctx = PolicyContext(belief=belief, touches=touches, grid=grid, belief_fn=belief_fn,
+                            truth=truth if show_truth else None)
         scores = policy.scores(ctx, jax.random.fold_in(k_policy, step))
         vertex_id = choose(scores, ctx.touched())
         recorded = record(ctx) if record is not None else None
@@ -226,3 +233,68 @@ def evaluate(
     else:
         flat = jax.lax.map(one, (keys, config_index), batch_size=batch_size)
     return jax.tree.map(lambda x: x.reshape((seeds, b) + x.shape[1:]), flat)
+
+
+def summarize(errors) -> dict[str, list[float]]:
+    """Per-touch mean error over configurations and seeds, and its std over seeds.
+
+    Args:
+      errors: (seeds, configs, budget) errors of one policy.
+
+    Returns:
+      {'error': K means over all rollouts, 'std': K stds over seeds of the per-seed mean
+      over configurations (ddof 0; zero with one seed)}.
+    """
+    errors = np.asarray(errors, np.float64)
+    per_seed = errors.mean(axis=1)                              # (S, K)
+    return {"error": errors.mean(axis=(0, 1)).tolist(), "std": per_seed.std(axis=0).tolist()}
+
+
+def evaluate_policies(
+    policies: dict[str, Any],
+    belief: Callable[[Any, Touches], Belief],
+    belief_params,
+    spec: ObjectSpec,
+    vertices,
+    key: PRNGKeyArray,
+    budget: int,
+    seeds: int = 1,
+    initial: int | None = None,
+    batch_size: int | None = None,
+    log: Callable[[str], None] | None = print,
+) -> dict[str, RolloutResult]:
+    """Roll every policy out on the same configurations with the same keys (paired).
+
+    One jit per policy covers all its S x B rollouts. The estimator's parameters are a
+    jit argument (not constants baked into the program) and the belief function is built
+    from them inside the trace, so the oracle reconstructs with exactly that estimator.
+
+    Args:
+      policies: name -> policy (from `jaxtouch.policies.make`).
+      belief: pure `(belief_params, touches) -> Belief`, e.g. `estimator.ensemble.belief`.
+      belief_params: its parameters.
+      spec, budget, seeds, initial, batch_size: as in `evaluate`.
+      vertices: the configurations (B, N, 3).
+      key: PRNG key shared by all policies, so they start from the same random touches
+        and see the same noise.
+      log: called with one line per finished policy (None: silent).
+
+    Returns:
+      name -> RolloutResult (numpy) with errors and vertex_ids of shape (seeds, B, budget).
+    """
+    vertices = jnp.asarray(vertices, jnp.float32)
+    results = {}
+    for name, policy in policies.items():
+        t0 = time.perf_counter()
+        run = jax.jit(
+            lambda p, pol, v, k: evaluate(
+                pol, functools.partial(belief, p), spec, v, k, budget, seeds, initial, batch_size
+            )
+        )
+        result = jax.device_get(run(belief_params, policy, vertices, key))
+        results[name] = result
+        if log is not None:
+            final = float(result.errors[..., -1].mean())
+            log(f"{name}: {seeds} seeds x {vertices.shape[0]} configs, final error {final:.5f}, "
+                f"{time.perf_counter() - t0:.1f}s")
+    return results

@@ -1,0 +1,188 @@
+"""Benchmark: one EER oracle step, vectorized vs a Python loop; learned step vs oracle step.
+
+    PYTHONPATH=. python benchmarks/bench_oracle.py [--object cloth --members 5 --budget 15] [--json out.json]
+
+The oracle step scores every candidate of a state with K-1 touches (choosing the K-th):
+for each of the N candidates it reconstructs with the ensemble (M member networks) and
+measures the true error. Three ways:
+
+  vectorized  one jitted program, vmap over all N candidates (`oracle.candidate_errors`)
+  loop        a Python loop over candidates, each a jitted single reconstruction
+              (`oracle.candidate_errors_loop`), the same arithmetic
+  learned     one jitted program: one ensemble belief + features + MLP over the N candidates
+
+It counts the oracle step's floating-point work (XLA's cost analysis of the compiled
+program), measures the device's two ceilings (a large float32 matrix product and a large
+device-to-device copy), and reports the floor: max(FLOPs / matmul rate, bytes / copy
+bandwidth), with bytes the fewest the step must move (parameters, touches, truth and
+noise read once, errors written once). Times are medians of repeats after warm-up.
+
+Uses the shipped estimator and acquisition checkpoints when present; otherwise randomly
+initialised networks of the same architecture (timing does not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()  # warm-up (compile, allocation)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def ceilings(size: int, repeats: int) -> tuple[float, float]:
+    """(matmul FLOP/s, copy bytes/s) measured on the default device, float32 random data."""
+    ka, kb = jax.random.split(jax.random.key(123))
+    a = jax.random.normal(ka, (size, size), jnp.float32)
+    b = jax.random.normal(kb, (size, size), jnp.float32)
+    matmul = jax.jit(lambda x, y: x @ y)
+    t = median_time(lambda: matmul(a, b), repeats)
+    flops = 2 * size**3 / t
+    n = 64 * 2**20 if jax.default_backend() != "cpu" else 8 * 2**20
+    x = jax.random.normal(ka, (n,), jnp.float32)
+    copy = jax.jit(lambda v: v * 1.0000001)  # forces a read and a write of every element
+    t = median_time(lambda: copy(x), repeats)
+    return flops, 2 * 4 * n / t
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", default="cloth")
+    p.add_argument("--members", type=int, default=5)
+    p.add_argument("--budget", type=int, default=15, help="K: the step chooses touch K given K-1 touches")
+    p.add_argument("--width", type=int, default=128, help="model width when no shipped estimator is found")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--loop-repeats", type=int, default=1, help="repeats of the (slow) Python loop")
+    p.add_argument("--oracle-batch-size", type=int, default=None, help="chunk candidates (default: all at once)")
+    p.add_argument("--ceiling-size", type=int, default=None, help="matmul size for the FLOP ceiling")
+    p.add_argument("--json", default=None, help="write the numbers to this JSON file")
+    args = p.parse_args(argv)
+
+    from jaxtouch import acquisition, data, estimator, oracle
+    from jaxtouch.ensemble import Ensemble
+    from jaxtouch.model import ModelConfig
+    from jaxtouch.objects import get_object
+    from jaxtouch.rollout import PolicyContext, choose
+    from jaxtouch.touch import random_touches, touch_noise
+
+    spec = get_object(args.object)
+    n = spec.n_vertices
+    try:
+        est = estimator.load(args.object)
+        ensemble, params, source = est.ensemble, est.params, f"shipped estimator {est.path}"
+    except Exception as e:  # no shipped checkpoint yet: same architecture, random weights
+        ensemble = Ensemble(ModelConfig(grid_shape=spec.grid_shape, width=args.width))
+        params = ensemble.init(jax.random.key(0), args.members)
+        source = f"random-init xattn width {args.width} ({type(e).__name__})"
+    members = int(jax.tree.leaves(params)[0].shape[0])
+    try:
+        acq_params, acq_config, _ = acquisition.load(acquisition.default_path(args.object))
+        acq_source = "shipped acquisition"
+    except Exception:
+        acq_config = acquisition.AcquisitionConfig()
+        acq_params = acquisition.init(jax.random.key(1), acq_config)
+        acq_source = "random-init acquisition"
+
+    try:
+        vertices = jnp.asarray(data.load(args.object).test.positions[0])
+    except Exception:
+        vertices = jnp.asarray(data.synthetic(args.object, 1, seed=0).positions[0])
+    noise = touch_noise(jax.random.key(2), n)
+    touches = random_touches(jax.random.key(3), vertices, args.budget - 1, args.budget)
+    grid = jnp.asarray(spec.grid_coords())
+
+    def oracle_step(p, t, v, e):
+        errors = oracle.candidate_errors(lambda tt: ensemble.belief(p, tt), t, v, e, args.oracle_batch_size)
+        return choose(-errors, t.touched(n)), errors
+
+    def learned_step(p, ap, t):
+        belief = ensemble.belief(p, t)
+        ctx = PolicyContext(belief=belief, touches=t, grid=grid, belief_fn=None)
+        return choose(-acquisition.predict(ap, acq_config, ctx), t.touched(n))
+
+    oracle_jit = jax.jit(oracle_step)
+    learned_jit = jax.jit(learned_step)
+    t0 = time.perf_counter()
+    compiled = oracle_jit.lower(params, touches, vertices, noise).compile()
+    compile_s = time.perf_counter() - t0
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    flops = float(cost.get("flops", float("nan")))
+    bytes_accessed = float(cost.get("bytes accessed", float("nan")))
+    param_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(params))
+    min_bytes = param_bytes + 4 * (touches.positions.size + touches.vertex_ids.size + touches.mask.size
+                                   + vertices.size + noise.size + n)
+
+    vec_s = median_time(lambda: oracle_jit(params, touches, vertices, noise), args.repeats)
+    choice_vec, errors_vec = oracle_jit(params, touches, vertices, noise)
+    # The loop's jitted single reconstruction is compiled by a first full pass (warm-up).
+    oracle.candidate_errors_loop(lambda tt: ensemble.belief(params, tt), touches, vertices, noise)
+    loop_times = []
+    for _ in range(args.loop_repeats):
+        t0 = time.perf_counter()
+        errors_loop = oracle.candidate_errors_loop(lambda tt: ensemble.belief(params, tt), touches, vertices, noise)
+        loop_times.append(time.perf_counter() - t0)
+    loop_s = statistics.median(loop_times)
+    touched = np.asarray(touches.touched(n))
+    choice_loop = int(np.argmin(np.where(touched, np.inf, errors_loop)))
+    learned_s = median_time(lambda: learned_jit(params, acq_params, touches), args.repeats)
+
+    size = args.ceiling_size or (8192 if jax.default_backend() != "cpu" else 1024)
+    matmul_rate, copy_rate = ceilings(size, args.repeats)
+    floor_compute, floor_memory = flops / matmul_rate, min_bytes / copy_rate
+    floor = max(floor_compute, floor_memory)
+
+    result = {
+        "object": spec.name, "members": members, "budget": args.budget, "candidates": n,
+        "device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "estimator": source,
+        "acquisition": acq_source, "oracle_batch_size": args.oracle_batch_size,
+        "oracle_vectorized_s": vec_s, "oracle_loop_s": loop_s, "loop_over_vectorized": loop_s / vec_s,
+        "learned_step_s": learned_s, "oracle_over_learned": vec_s / learned_s,
+        "network_evaluations": {"oracle": n * members, "learned": members, "learned_mlp_passes": 1},
+        "same_choice": int(choice_vec) == choice_loop,
+        "max_abs_error_difference": float(np.max(np.abs(np.asarray(errors_vec) - errors_loop))),
+        "oracle_compile_s": compile_s, "oracle_flops": flops, "oracle_bytes_accessed_xla": bytes_accessed,
+        "oracle_min_bytes": min_bytes, "achieved_flops_per_s": flops / vec_s,
+        "matmul_ceiling_flops_per_s": matmul_rate, "matmul_ceiling_size": size, "copy_ceiling_bytes_per_s": copy_rate,
+        "floor_s": floor, "floor_bound": "compute" if floor_compute >= floor_memory else "memory",
+        "time_over_floor": vec_s / floor,
+    }
+    rows = [
+        ("device", f"{result['device']} ({result['backend']})"),
+        ("setup", f"{spec.name}, {members} members, K={args.budget}, {n} candidates; {source}"),
+        ("oracle step, vectorized", f"{vec_s * 1e3:.2f} ms"),
+        ("oracle step, Python loop", f"{loop_s * 1e3:.1f} ms  ({loop_s / vec_s:.1f}x slower)"),
+        ("same choice / max |diff|", f"{result['same_choice']} / {result['max_abs_error_difference']:.2e}"),
+        ("learned step", f"{learned_s * 1e3:.2f} ms  (oracle {vec_s / learned_s:.1f}x slower)"),
+        ("network evaluations", f"oracle {n * members} member passes, learned {members} + 1 MLP pass"),
+        ("oracle FLOPs (XLA)", f"{flops:.3e}  -> {flops / vec_s / 1e9:.1f} GFLOP/s achieved"),
+        ("ceilings (measured)", f"matmul {matmul_rate / 1e9:.1f} GFLOP/s, copy {copy_rate / 1e9:.1f} GB/s"),
+        ("floor", f"{floor * 1e3:.3f} ms ({result['floor_bound']}-bound); measured {vec_s / floor:.1f}x the floor"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    if args.json:
+        from jaxtouch.fileio import atomic_path
+
+        with atomic_path(args.json) as tmp:
+            tmp.write_text(json.dumps(result, indent=2) + "\n")
+    return 0 if result["same_choice"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""`jaxtouch evaluate`: active-sensing rollouts of several policies on the test split.
+
+    jaxtouch evaluate --object cloth --policies random,gp,variance,learned,oracle \
+        --budget 15 --n-configs 200 --seeds 10 --json results/active_cloth_k15.json
+
+Every policy is rolled out on the same test configurations with the same seeds: the same
+initial random touches and the same touch noise, so the comparison is paired. The JSON
+holds, per policy under `policies`, `error` (K numbers: the mean error after touch 1..K
+over configurations and seeds), `std` (K numbers: std over seeds of the per-seed mean),
+`reduction_vs_random` (percent, when random is evaluated), and the raw per-seed,
+per-configuration errors and chosen vertices.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from jaxtouch.errors import JaxtouchError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("evaluate", help="compare touch-selection policies by rollouts on the test split",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", required=True, choices=["rope", "cloth", "softbody"], help="object to evaluate")
+    p.add_argument("--policies", default="random,gp,variance,learned,oracle",
+                   help="comma-separated policies among random, gp, variance, learned, oracle (default: all)")
+    p.add_argument("--budget", type=int, required=True, help="touches per rollout K")
+    p.add_argument("--n-configs", type=int, default=0,
+                   help="test configurations to evaluate, the first N of the split (default 0: all)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per configuration (default 3)")
+    p.add_argument("--json", required=True, type=Path, help="result JSON file to write")
+    p.add_argument("--estimator", default=None,
+                   help="estimator checkpoint directory or shipped name (default: the shipped <object> ensemble)")
+    p.add_argument("--policy-checkpoint", type=Path, default=None,
+                   help="acquisition checkpoint for 'learned' (default: checkpoints/<object>/acquisition)")
+    p.add_argument("--baselines", type=Path, default=None,
+                   help="fitted baselines JSON for 'gp' (default: checkpoints/<object>/baselines.json)")
+    p.add_argument("--data", type=Path, default=None, help="dataset .npz (default: the shipped data/<object>.npz)")
+    p.add_argument("--split", default="test", choices=["test", "train"], help="which split to roll out on (default test)")
+    p.add_argument("--initial", type=int, default=None, help="random touches before a policy chooses (default: the object's)")
+    p.add_argument("--seed", type=int, default=0, help="base seed of noise, initial touches and random choices")
+    p.add_argument("--rollout-batch-size", type=int, default=32,
+                   help="rollouts run at once (default 32; bounds memory with the oracle)")
+    p.add_argument("--oracle-batch-size", type=int, default=None,
+                   help="candidates the oracle reconstructs at once (default: all N)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+    import time
+
+    import jax
+    import numpy as np
+
+    from jaxtouch import baselines, data, estimator, policies
+    from jaxtouch.fileio import atomic_path
+    from jaxtouch.metrics import percent_reduction
+    from jaxtouch.objects import get_object
+    from jaxtouch.rollout import check_budget, evaluate_policies, summarize
+
+    spec = get_object(args.object)
+    names = policies.parse_names(args.policies)
+    initial = spec.initial_touches if args.initial is None else args.initial
+    check_budget(spec, args.budget, initial)
+    for name in ("seeds", "rollout_batch_size", "oracle_batch_size"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if args.n_configs < 0:
+        raise JaxtouchError(f"--n-configs must be >= 0 (0: all), got {args.n_configs}")
+
+    source = args.data if args.data is not None else data.dataset_path(args.object)
+    dataset = data.load_dataset(source)
+    if dataset.object != args.object:
+        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+    split = dataset.subset(args.split)
+    available = len(split)
+    if available == 0:
+        raise JaxtouchError(f"{source} has no {args.split} configurations")
+    n_configs = available if args.n_configs == 0 else args.n_configs
+    if n_configs > available:
+        raise JaxtouchError(f"--n-configs {n_configs} exceeds the {available} {args.split} configurations")
+    vertices = split.positions[:n_configs]
+
+    est = estimator.load(args.estimator or args.object)
+    if est.spec.name != spec.name:
+        raise JaxtouchError(f"the estimator is for {est.spec.name!r}, not {spec.name!r}")
+    gp_params = baselines.load_baselines(args.baselines or spec.name).gp_params if "gp" in names else None
+    built = {
+        name: policies.make(name, spec, gp_params=gp_params, acquisition_path=args.policy_checkpoint,
+                            oracle_batch_size=args.oracle_batch_size)
+        for name in names
+    }
+    device = jax.devices()[0].device_kind
+    print(f"evaluating {', '.join(names)} on {n_configs} {args.split} {spec.name} configurations x "
+          f"{args.seeds} seeds, budget {args.budget} ({initial} random first), device {device}", flush=True)
+    t0 = time.perf_counter()
+    results = evaluate_policies(
+        built, est.ensemble.belief, est.params, spec, vertices, jax.random.key(args.seed), args.budget,
+        seeds=args.seeds, initial=initial, batch_size=min(args.rollout_batch_size, n_configs * args.seeds),
+        log=lambda line: print(line, flush=True),
+    )
+    out = {}
+    for name, result in results.items():
+        entry = summarize(result.errors)
+        entry["final_error"] = entry["error"][-1]
+        entry["errors_raw"] = np.asarray(result.errors).tolist()          # (seeds, configs, budget)
+        entry["vertex_ids"] = np.asarray(result.vertex_ids).tolist()      # (seeds, configs, budget)
+        out[name] = entry
+    if "random" in out:
+        reference = np.asarray(out["random"]["error"])
+        for entry in out.values():
+            entry["reduction_vs_random"] = percent_reduction(np.asarray(entry["error"]), reference).tolist()
+    document = {
+        "object": spec.name,
+        "budget": args.budget,
+        "initial": initial,
+        "n_configs": n_configs,
+        "seeds": args.seeds,
+        "seed": args.seed,
+        "split": args.split,
+        "config_indices": np.flatnonzero(dataset.split == args.split)[:n_configs].tolist(),
+        "dataset": str(source),
+        "estimator": str(est.path) if est.path is not None else str(args.estimator or args.object),
+        "policy_checkpoint": str(args.policy_checkpoint) if args.policy_checkpoint else None,
+        "device": device,
+        "wall_time_s": time.perf_counter() - t0,
+        "policies": out,
+    }
+    with atomic_path(args.json) as tmp:
+        tmp.write_text(json.dumps(document) + "\n")
+    summary = ", ".join(f"{n} {e['final_error']:.5f}" for n, e in out.items())
+    print(f"wrote {args.json}: error after {args.budget} touches: {summary}")
+    return 0

@@ -1,0 +1,118 @@
+"""`jaxtouch train-policy`: train the learned touch-acquisition policy of an object.
+
+    jaxtouch train-policy --object cloth --out checkpoints/cloth/acquisition
+
+Rolls the trained estimator out on the TRAIN split: round 0 touches at random, later
+rounds are epsilon-greedy (epsilon 0.4) on the current network; at every step the EER
+oracle scores every candidate and the network regresses onto those scores. The
+checkpoint (config.json + orbax params/) is written atomically when training completes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from jaxtouch.errors import JaxtouchError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train-policy", help="train the learned touch-acquisition policy",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", required=True, choices=["rope", "cloth", "softbody"], help="object to train for")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint directory to write")
+    p.add_argument("--estimator", default=None,
+                   help="estimator checkpoint directory or shipped name (default: the shipped <object> ensemble)")
+    p.add_argument("--data", type=Path, default=None, help="dataset .npz (default: the shipped data/<object>.npz)")
+    p.add_argument("--preset", default="default", help="training schedule preset: default (GPU) or tiny (CPU smoke)")
+    p.add_argument("--rounds", type=int, default=None, help="collection rounds (default 4)")
+    p.add_argument("--configs", type=int, default=None, help="training configurations rolled out per round (default 64)")
+    p.add_argument("--steps", type=int, default=None, help="Adam steps after each round (default 600)")
+    p.add_argument("--epsilon", type=float, default=None, help="exploration probability after round 0 (default 0.4)")
+    p.add_argument("--budget", type=int, default=None, help="touches per collection rollout (default: largest budget)")
+    p.add_argument("--rank-weight", type=float, default=None, help="weight of the listwise ranking loss (default 0)")
+    p.add_argument("--hidden", default="64,64", help="hidden widths of the MLP, comma-separated (default 64,64)")
+    p.add_argument("--local-variance", action="store_true", help="add the neighbourhood-smoothed variance feature")
+    p.add_argument("--oracle-batch-size", type=int, default=None,
+                   help="candidates the oracle reconstructs at once (default: all; bound it for memory)")
+    p.add_argument("--rollout-batch-size", type=int, default=None,
+                   help="collection rollouts run at once (default: all configurations of a round)")
+    p.add_argument("--seed", type=int, default=0, help="seed of initialization, configuration draws and rollouts")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
+    p.set_defaults(func=run)
+
+
+def _positive(name: str, value) -> None:
+    if value is not None and value < 1:
+        raise JaxtouchError(f"--{name} must be at least 1, got {value}")
+
+
+def run(args) -> int:
+    import time
+
+    import jax
+
+    from jaxtouch import acquisition, data, estimator
+    from jaxtouch.objects import get_object
+
+    spec = get_object(args.object)
+    if args.out.exists() and not args.overwrite:
+        raise JaxtouchError(f"{args.out} exists; pass --overwrite to replace it")
+    for name in ("rounds", "configs", "steps", "budget", "oracle_batch_size", "rollout_batch_size"):
+        _positive(name.replace("_", "-"), getattr(args, name))
+    if args.epsilon is not None and not 0.0 <= args.epsilon <= 1.0:
+        raise JaxtouchError(f"--epsilon must be in [0, 1], got {args.epsilon}")
+    try:
+        hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
+    except ValueError:
+        raise JaxtouchError(f"--hidden must be comma-separated integers, got {args.hidden!r}") from None
+    if not hidden or min(hidden) < 1:
+        raise JaxtouchError(f"--hidden needs at least one positive width, got {args.hidden!r}")
+
+    source = args.data if args.data is not None else data.dataset_path(args.object)
+    dataset = data.load_dataset(source)
+    if dataset.object != args.object:
+        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+    est = estimator.load(args.estimator or args.object)
+    if est.spec.name != spec.name:
+        raise JaxtouchError(f"the estimator is for {est.spec.name!r}, not {spec.name!r}")
+    train_set = dataset.train
+    if len(train_set) == 0:
+        raise JaxtouchError(f"{source} has no train split configurations")
+
+    overrides = {k: v for k, v in {
+        "rounds": args.rounds, "configs_per_round": args.configs, "steps_per_round": args.steps,
+        "epsilon": args.epsilon, "budget": args.budget, "rank_weight": args.rank_weight,
+        "oracle_batch_size": args.oracle_batch_size, "rollout_batch_size": args.rollout_batch_size,
+    }.items() if v is not None}
+    schedule = dataclasses.replace(acquisition.train_preset(args.preset), **overrides)
+    budget = schedule.budget or spec.max_budget
+    if not spec.initial_touches < budget <= spec.n_vertices:
+        raise JaxtouchError(f"--budget must be in ({spec.initial_touches}, {spec.n_vertices}], got {budget}")
+    config = acquisition.AcquisitionConfig(hidden=hidden, local_variance=args.local_variance)
+
+    print(f"training the {spec.name} acquisition on {len(train_set)} train configurations "
+          f"({schedule.rounds} rounds x {min(schedule.configs_per_round, len(train_set))} rollouts of "
+          f"{budget} touches, estimator {est.path}, device {jax.devices()[0].device_kind})", flush=True)
+    t0 = time.perf_counter()
+    params, history = acquisition.train(
+        spec, est.ensemble.belief, est.params, train_set.positions, config, schedule,
+        jax.random.key(args.seed), log=lambda line: print(line, flush=True),
+    )
+    meta = {
+        "object": spec.name,
+        "estimator": str(est.path) if est.path is not None else str(args.estimator or args.object),
+        "dataset": str(source),
+        "train_configs": len(train_set),
+        "train": dataclasses.asdict(schedule),
+        "seed": args.seed,
+        "wall_time_s": time.perf_counter() - t0,
+        "device": jax.devices()[0].device_kind,
+        "history": history,
+    }
+    acquisition.save(args.out, params, config, meta)
+    mse = history["mse"]
+    print(f"wrote {args.out}: regression loss {sum(mse[:10]) / 10:.3f} -> {sum(mse[-10:]) / 10:.3f}, "
+          f"{meta['wall_time_s']:.0f} s")
+    return 0
