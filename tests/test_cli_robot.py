@@ -162,3 +162,37 @@ def test_console_entry_point_exit_status(tmp_path, model):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [f"jaxtouch: error: {bad}: touch 0 (vertex 1) has a NaN or infinite position"]
     assert not (tmp_path / "m.ply").exists()
+
+
+def doc_blocks(lang):
+    text = (Path(__file__).resolve().parent.parent / "docs" / "robot.md").read_text()
+    return re.findall(rf"```{lang}\n(.*?)```", text, flags=re.S)
+
+
+def test_docs_examples_run(tmp_path, capsys, model, acq, monkeypatch):
+    """docs/robot.md as written, with the shipped 'cloth' models swapped for the test ones."""
+    (python,) = doc_blocks("python")
+    assert 'jaxtouch.load("cloth")' in python and 'policy="learned")' in python
+    code = python.replace('jaxtouch.load("cloth")', f"jaxtouch.load({model!r})").replace(
+        'policy="learned")', f'policy="learned", acquisition_path={acq!r})')
+    exec(compile(code, "docs/robot.md", "exec"), {})
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "(400, 3) (400,)" and len(out) == 3
+    (shell,) = doc_blocks("bash")
+    csv_text = re.search(r"<<'EOF'\n(.*?)EOF\n", shell, flags=re.S).group(1)
+    (tmp_path / "touches.csv").write_text(csv_text)
+    monkeypatch.chdir(tmp_path)
+    for line in shell.splitlines():
+        if line.startswith("jaxtouch ") and " view " not in line:
+            argv = line.split("#")[0].split()[1:]
+            argv[argv.index("--model") + 1] = model
+            if argv[0] != "reconstruct":
+                argv += ["--acquisition", acq]
+            assert main(argv) == 0, line
+    assert (tmp_path / "mesh.ply").is_file() and (tmp_path / "view.png").is_file()
+    (json_block,) = doc_blocks("json")
+    (tmp_path / "t.json").write_text(json_block)
+    from jaxtouch.objects import get_object
+    from jaxtouch.robot import read_touches
+
+    assert read_touches(tmp_path / "t.json", get_object("cloth")).vertex_ids.tolist() == [0, 19]
