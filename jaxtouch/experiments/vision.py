@@ -1,0 +1,359 @@
+"""Vision available: active touch on top of a noisy depth camera and a learned shape prior.
+
+SPEC: "active touch lowers occluded-region error by only about 4 to 6%, and random and
+oracle placement perform almost the same." Protocol:
+
+- Each cloth test configuration is rendered by the overhead depth camera
+  (`jaxtouch.vision`); its *occluded* vertices are those with another surface more than
+  the camera's `occlusion_gap` in front of them. Configurations with no occluded vertex
+  are left out (their occluded error is undefined).
+- Per (evaluation seed, configuration), one noisy depth frame is drawn (key
+  fold_in(rollout key, FRAME_STREAM)) and held fixed through the rollout; the
+  vision+touch ensemble's belief closes over it (`VisionEnsemble.belief_fn`, built inside
+  the vmapped rollout, so the per-configuration points are ordinary traced values and the
+  rollout, policies and oracle of `jaxtouch.rollout` / `jaxtouch.policies` run unchanged).
+- Policies: random; learned (the touch-only acquisition network, `checkpoints/<obj>/
+  acquisition`, applied to the vision+touch belief: its features are belief-only, so it
+  transfers; it was not retrained against a vision oracle); oracle (EER upper bound that
+  minimises the true error of the OCCLUDED vertices by default, the quantity measured
+  here; `oracle_objective="total"` uses the library's all-vertex oracle instead).
+- Every policy starts from the object's `initial_touches` random touches and the same keys
+  (paired with random). The occluded error after K touches is recorded through the
+  rollout's `record` hook, which sees the belief before each policy step, so rollouts run
+  to max budget + 1 (the last touch is chosen but not scored).
+- Contrast: the touch-only estimator (`checkpoints/<obj>/xattn`) with random touches on the
+  same configurations and keys, and the vision-only error (no touch at all).
+
+Output `vision.json` (+ `vision.csv`): per policy and budget the mean/std over seeds of
+the occluded-vertex error and its % reduction vs random; `gain_vs_random` (mean over
+budgets, per seed) for learned and oracle, which `claims.vision_claims` reads; and a
+`claim` block with the active-gain range and the random-vs-oracle gap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from jaxtouch import acquisition, policies, rollout
+from jaxtouch.errors import JaxtouchError
+from jaxtouch.experiments.configs import stable_id
+from jaxtouch.experiments.results import stat
+from jaxtouch.metrics import mean_vertex_error
+from jaxtouch.objects import get_object
+from jaxtouch.rollout import PolicyContext
+from jaxtouch.types import Touches
+from jaxtouch.vision import CameraConfig, VisionData, load_vision, observe, render_dataset, save_vision, vision_path
+
+FRAME_STREAM = 0x5EE
+"""fold_in constant of a rollout key that gives its depth frame (distinct from the rollout's own split)."""
+POLICIES = ("random", "learned", "oracle")
+OBJECTIVES = ("occluded", "total")
+SEED_MEANING = ("evaluation seed: picks the depth frame's noise, dropout and subsample, the initial random touches, "
+                "the touch noise and the random policy's choices; the same for every policy (paired). Models are "
+                "trained once.")
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionExperimentConfig:
+    """What the vision experiment adds to the reproduction preset (sizes come from the preset)."""
+
+    camera: CameraConfig = CameraConfig()
+    """The depth camera (renders, noise, dropout)."""
+    points: int = 256
+    """Depth points per frame given to the vision+touch estimator."""
+    policies: tuple[str, ...] = POLICIES
+    """Touch-placement policies; 'random' is the reference and always runs."""
+    oracle_objective: str = "occluded"
+    """'occluded': the oracle minimises the occluded vertices' true error (what is measured);
+    'total': the library's oracle, minimising the error of all vertices."""
+    budgets: tuple[int, ...] | None = None
+    """Budgets K reported; None: the object's (cloth 10/15/20/30)."""
+    min_occluded: int = 1
+    """A test configuration is evaluated only with at least this many occluded vertices."""
+    render_workers: int | None = None
+    """Threads for the obstacle ray casts when rendering (None: all cores)."""
+
+    def __post_init__(self):
+        if self.oracle_objective not in OBJECTIVES:
+            raise JaxtouchError(f"oracle_objective must be one of {OBJECTIVES}, got {self.oracle_objective!r}")
+        unknown = sorted(set(self.policies) - set(POLICIES))
+        if unknown:
+            raise JaxtouchError(f"unknown vision policies {unknown}; known: {', '.join(POLICIES)}")
+        if "random" not in self.policies:
+            object.__setattr__(self, "policies", ("random",) + tuple(self.policies))
+
+
+@flax.struct.dataclass
+class WeightedOraclePolicy:
+    """EER oracle on a weighted error: touch the candidate whose tentative touch minimises the
+    true error averaged with `weights` over vertices (here: the occluded vertices)."""
+
+    weights: Float[Array, "N"]
+    batch_size: int | None = flax.struct.field(pytree_node=False, default=None)
+    name: ClassVar[str] = "oracle"
+    needs_truth: ClassVar[bool] = True
+
+    def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
+        truth = ctx.truth
+
+        def one(c):
+            tentative = ctx.touches.add(c, truth.vertices[c] + truth.noise[c])
+            return mean_vertex_error(ctx.belief_fn(tentative).mean, truth.vertices, self.weights)
+
+        candidates = jnp.arange(ctx.n_vertices, dtype=jnp.int32)
+        if self.batch_size is None or self.batch_size >= ctx.n_vertices:
+            return -jax.vmap(one)(candidates)
+        return -jax.lax.map(one, candidates, batch_size=self.batch_size)
+
+
+def _policy(name, weights, policy_params, acq_config, oracle_candidates, objective):
+    if name == "random":
+        return policies.RandomPolicy()
+    if name == "learned":
+        return policies.LearnedPolicy(params=policy_params, config=acq_config)
+    if objective == "occluded":
+        return WeightedOraclePolicy(weights=weights, batch_size=oracle_candidates)
+    return policies.OraclePolicy(batch_size=oracle_candidates)
+
+
+def _rollouts(vision_params, touch_params, policy_params, vertices, keys, occluded, ranges, *, vision_ensemble,
+              touch_ensemble, spec, name, budget, camera, points, acq_config, oracle_candidates, objective):
+    """One chunk of rollouts, vmapped over (configuration, key). Jit this.
+
+    Returns per rollout: occluded error after initial..budget touches, total error after the
+    same touches, and the occluded and total error from vision alone (no touch).
+    """
+    initial = spec.initial_touches
+
+    def one(v, k, occ, r):
+        if name == "touch_only":
+            belief_fn = functools.partial(touch_ensemble.belief, touch_params)
+            policy = policies.RandomPolicy()
+        else:
+            frame = observe(jax.random.fold_in(k, FRAME_STREAM), r, camera, points)
+            belief_fn = vision_ensemble.belief_fn(vision_params, frame)
+            policy = _policy(name, occ, policy_params, acq_config, oracle_candidates, objective)
+        record = lambda ctx: mean_vertex_error(ctx.belief.mean, ctx.truth.vertices, occ)  # noqa: E731
+        result = rollout.rollout(policy, belief_fn, spec, v, k, budget + 1, record=record)
+        prior = belief_fn(Touches.empty(1)).mean
+        return (result.records, result.errors[initial - 1:budget],
+                mean_vertex_error(prior, v, occ), mean_vertex_error(prior, v))
+
+    return jax.vmap(one)(vertices, keys, occluded, ranges)
+
+
+def vision_data(assets, obj: str, camera: CameraConfig, workers: int | None = None) -> VisionData:
+    """Clean renders of the object's dataset: the shipped cache, or rendered (and cached) now.
+
+    Shipped data reads `data/<obj>_vision.npz`, rendering it there first if it is missing
+    or was made with another camera; synthetic data renders into `<out>/cache/`.
+    """
+    dataset = assets.dataset(obj)
+    path = (vision_path(obj) if assets.config.data == "shipped"
+            else Path(assets.out_dir) / "cache" / f"{obj}_vision_{assets.config.name}.npz")
+    if path.is_file():
+        try:
+            cached = load_vision(path, dataset)
+            if cached.camera == camera:
+                return cached
+        except JaxtouchError as e:
+            assets.log(f"vision/{obj}: re-rendering ({e})")
+    t0 = time.perf_counter()
+    rendered = render_dataset(dataset, camera, workers=workers)
+    save_vision(rendered, path)
+    assets.log(f"vision/{obj}: rendered {len(rendered)} depth frames in {time.perf_counter() - t0:.1f}s -> {path}")
+    return rendered
+
+
+def vision_estimator(assets, obj: str, vd: VisionData, cfg: VisionExperimentConfig):
+    """The vision+touch ensemble: shipped `checkpoints/<obj>/vision`, or trained at the preset's size."""
+    from jaxtouch import vision_train
+    from jaxtouch.model import ModelConfig
+    from jaxtouch.train import TrainConfig
+
+    if not assets.config.train:
+        return vision_train.load(vision_train.default_path(obj))
+    path = Path(assets.checkpoint_root) / obj / "vision"
+    if path.is_dir():
+        return vision_train.load(path)
+    rc = assets.config
+    spec = get_object(obj)
+    model_config = ModelConfig(grid_shape=spec.grid_shape, **({} if rc.model_width is None else {"width": rc.model_width}))
+    train_kwargs: dict[str, Any] = {"members": rc.members, "seed": rc.training_seed}
+    if rc.train_steps is not None:
+        train_kwargs.update(steps=rc.train_steps, log_every=max(1, min(50, rc.train_steps)))
+    t0 = time.perf_counter()
+    est = vision_train.train_vision(assets.dataset(obj), vd, model_config, TrainConfig(**train_kwargs), path,
+                                    points=cfg.points, progress=True, data_source=assets.data_source(obj))
+    assets.log(f"trained {obj}/vision in {time.perf_counter() - t0:.1f}s")
+    return est
+
+
+def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, log):
+    """Roll `name` out on every (seed, configuration) in chunks of one compiled shape.
+
+    Returns numpy arrays: occluded (S, B, budget - initial + 1), total (same), vision-only
+    occluded (S, B) and total (S, B).
+    """
+    from tqdm.auto import tqdm
+
+    seeds, b = keys.shape[:2]
+    total = seeds * b
+    flat_keys = keys.reshape((total,) + keys.shape[2:])
+    index = np.tile(np.arange(b), seeds)
+    fn = jax.jit(functools.partial(_rollouts, name=name, **fn_kwargs))
+    chunk = max(1, min(chunk, total))
+    outs = []
+    with tqdm(total=total, desc=f"vision {name}", unit="rollout", dynamic_ncols=True) as bar:
+        for start in range(0, total, chunk):
+            keep = min(chunk, total - start)
+            idx = np.arange(start, start + chunk) % total       # the last chunk wraps; extras dropped
+            cfg_idx = index[idx]
+            out = fn(*params, vertices[cfg_idx], flat_keys[idx], occluded[cfg_idx], ranges[cfg_idx])
+            outs.append([np.asarray(x)[:keep] for x in jax.device_get(out)])
+            bar.update(keep)
+    stacked = [np.concatenate([o[i] for o in outs]) for i in range(4)]
+    return [x.reshape((seeds, b) + x.shape[1:]) for x in stacked]
+
+
+def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None = None):
+    """The vision experiment on `obj` (cloth): returns (payload, csv rows) for `write_result`."""
+    cfg = config or VisionExperimentConfig()
+    rc = assets.config
+    dataset = assets.dataset(obj)
+    spec = dataset.spec
+    budgets = list(cfg.budgets or spec.budgets)
+    budget = max(budgets)
+    initial = spec.initial_touches
+    if min(budgets) < initial:
+        raise JaxtouchError(f"budgets {budgets} must be at least the {initial} initial touches")
+    vd = vision_data(assets, obj, cfg.camera, cfg.render_workers)
+    is_test = dataset.split == "test"
+    test_vision = vd.select(is_test)
+    vest = vision_estimator(assets, obj, vd, cfg)
+    if vest.camera != cfg.camera:
+        raise JaxtouchError(f"the vision estimator at {vest.path} was trained with another camera than the experiment's")
+    test = dataset.test
+    occluded_all = test_vision.occluded
+    eligible = set(np.flatnonzero(occluded_all.sum(axis=1) >= cfg.min_occluded).tolist())
+    order = [int(i) for i in assets.test_order(obj) if int(i) in eligible]
+    if not order:
+        raise JaxtouchError(f"no {obj} test configuration has {cfg.min_occluded} or more occluded vertices")
+    n_cheap, seeds_cheap = rc.policy_size("random")
+    ids = np.asarray(order if n_cheap is None else order[:n_cheap], np.int64)
+    vertices = jnp.asarray(test.positions[ids])
+    occluded = jnp.asarray(occluded_all[ids], jnp.float32)
+    ranges = jnp.asarray(test_vision.ranges[ids].reshape(len(ids), -1))
+    key = jax.random.fold_in(jax.random.key(rc.seed), stable_id(f"vision/{obj}"))
+    all_keys = rollout.rollout_keys(key, seeds_cheap, len(ids))
+    touch_est = assets.estimator(obj, "xattn")
+    fn_kwargs = dict(vision_ensemble=vest.ensemble, touch_ensemble=touch_est.ensemble, spec=spec, budget=budget,
+                     camera=cfg.camera, points=vest.points, objective=cfg.oracle_objective)
+    columns = [k - initial for k in budgets]                     # record index of "after K touches"
+
+    results: dict[str, dict[str, np.ndarray]] = {}
+    meta: dict[str, dict[str, Any]] = {}
+    for name in ["random"] + [p for p in cfg.policies if p != "random"] + ["touch_only"]:
+        n_configs, seeds = rc.policy_size("oracle" if name == "oracle" else "random")
+        n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
+        policy_params, acq_config = None, None
+        if name == "learned":
+            policy_params, acq_config, _ = acquisition.load(assets.acquisition_path(obj))
+        candidates = rc.oracle_candidates if spec.n_vertices > (rc.oracle_candidates or spec.n_vertices) else None
+        kwargs = {**fn_kwargs, "acq_config": acq_config, "oracle_candidates": candidates}
+        chunk = rc.oracle_batch_size if name == "oracle" else rc.batch_size
+        assets.log(f"vision/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")
+        t0 = time.perf_counter()
+        occ, tot, v_occ, v_tot = _evaluate(name, kwargs, (vest.params, touch_est.params, policy_params),
+                                           vertices[:n_configs], all_keys[:seeds, :n_configs], occluded[:n_configs],
+                                           ranges[:n_configs], chunk, assets.log)
+        seconds = time.perf_counter() - t0
+        results[name] = {"occluded": occ[..., columns], "total": tot[..., columns], "vision_occluded": v_occ,
+                         "vision_total": v_tot}
+        meta[name] = {"n_configs": int(n_configs), "seeds": int(seeds), "seconds": round(seconds, 2)}
+        assets.log(f"vision/{obj}: {name} done in {seconds:.1f}s, occluded error at K={budget} "
+                   f"{occ[..., -1].mean() * 1000:.2f} mm")
+
+    return _summarize(results, meta, budgets, cfg, vest, touch_est, ids, occluded_all, assets, obj)
+
+
+def _reduction(errors: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per-seed % reduction (S, K) of config-mean errors vs the reference on the same seeds/configs."""
+    s, b = errors.shape[:2]
+    ref = reference[:s, :b].mean(axis=1)
+    return 100.0 * (ref - errors.mean(axis=1)) / ref
+
+
+def _summarize(results, meta, budgets, cfg, vest, touch_est, ids, occluded_all, assets, obj):
+    random = results["random"]
+    policies_out, reduction, gain, rows = {}, {}, {}, []
+    for name, r in results.items():
+        if name == "touch_only":
+            continue
+        red = _reduction(r["occluded"], random["occluded"])       # (S, K)
+        reduction[name] = [stat(red[:, j]) for j in range(len(budgets))]
+        gain[name] = stat(red.mean(axis=1))
+        policies_out[name] = {**meta[name],
+                              "occluded_error": [stat(r["occluded"].mean(axis=1)[:, j]) for j in range(len(budgets))],
+                              "total_error": [stat(r["total"].mean(axis=1)[:, j]) for j in range(len(budgets))]}
+        for seed in range(red.shape[0]):
+            for j, k in enumerate(budgets):
+                rows.append({"object": obj, "estimator": "vision+touch", "policy": name, "seed": seed, "budget": k,
+                             "n_configs": r["occluded"].shape[1],
+                             "occluded_error": float(r["occluded"][seed, :, j].mean()),
+                             "total_error": float(r["total"][seed, :, j].mean()),
+                             "occluded_reduction_vs_random": float(red[seed, j])})
+    touch = results["touch_only"]
+    vision_gain = _reduction(random["occluded"], touch["occluded"])  # vision+touch random vs touch-only random
+    for seed in range(touch["occluded"].shape[0]):
+        for j, k in enumerate(budgets):
+            rows.append({"object": obj, "estimator": "touch", "policy": "random", "seed": seed, "budget": k,
+                         "n_configs": touch["occluded"].shape[1],
+                         "occluded_error": float(touch["occluded"][seed, :, j].mean()),
+                         "total_error": float(touch["total"][seed, :, j].mean()),
+                         "occluded_reduction_vs_random": float("nan")})
+    learned_means = [s["mean"] for s in reduction.get("learned", [])]
+    oracle_means = [s["mean"] for s in reduction.get("oracle", [])]
+    claim = {
+        "statement": "with vision, active touch lowers occluded-region error by only about 4 to 6%, and random and "
+                     "oracle placement perform almost the same",
+        "paper_active_gain_range": [4.0, 6.0],
+        "active_gain_range": [min(learned_means), max(learned_means)] if learned_means else None,
+        "oracle_gain_range": [min(oracle_means), max(oracle_means)] if oracle_means else None,
+        "random_vs_oracle_gap": max(abs(m) for m in oracle_means) if oracle_means else None,
+        "vision_vs_touch_only_occluded_reduction": [stat(vision_gain[:, j])["mean"] for j in range(len(budgets))],
+    }
+    n_occ = occluded_all[ids].sum(axis=1)
+    payload = {
+        "object": obj, "budgets": budgets, "initial_touches": get_object(obj).initial_touches,
+        "seed_meaning": SEED_MEANING, "config_ids": ids.tolist(),
+        "oracle_objective": cfg.oracle_objective,
+        "learned_policy": "touch-only acquisition network applied to the vision+touch belief (not retrained)",
+        "camera": cfg.camera.to_dict(), "points": vest.points,
+        "occluded_vertices": {"mean_fraction": float(n_occ.mean() / occluded_all.shape[1]),
+                              "min": int(n_occ.min()), "max": int(n_occ.max())},
+        "policies": policies_out,
+        "reduction_vs_random": reduction,
+        "gain_vs_random": {k: v for k, v in gain.items() if k != "random"},
+        "vision_only": {"occluded_error": stat(random["vision_occluded"].mean(axis=1)),
+                        "total_error": stat(random["vision_total"].mean(axis=1))},
+        "touch_only": {**meta["touch_only"],
+                       "occluded_error": [stat(touch["occluded"].mean(axis=1)[:, j]) for j in range(len(budgets))],
+                       "total_error": [stat(touch["total"].mean(axis=1)[:, j]) for j in range(len(budgets))]},
+        "vision_vs_touch_only": [stat(vision_gain[:, j]) for j in range(len(budgets))],
+        "claim": claim,
+        "models": {"vision": {"path": str(vest.path), "members": int(jax.tree_util.tree_leaves(vest.params)[0].shape[0]),
+                              "steps": vest.train_config.steps, "width": vest.ensemble.config.width},
+                   **assets.provenance(obj)},
+    }
+    return payload, rows
