@@ -1,0 +1,206 @@
+"""Active-sensing experiments: every policy rolled out on the same test configurations and seeds.
+
+A rollout (`jaxtouch.rollout.rollout`) makes the object's initial random touches, then
+lets the policy choose up to the largest budget, recording the true error after every
+touch; the error at budget K is read after touch K of the same rollout (greedy policies do
+not depend on the final budget). The key of (seed s, configuration b) is
+`rollout.rollout_keys(key, S, B)[s, b]` for every policy, so the initial touches and the
+touch noise are the same for all policies: comparisons with random are paired.
+
+A seed here is an evaluation seed: it picks the initial random touches, the touch noise
+and the random policy's choices. The estimator and the learned policy are trained once.
+
+The oracle is costly (N candidate reconstructions per step), so a preset may give it
+fewer configurations and seeds than the cheap policies: a prefix of both (see
+`configs.py`); each policy's reduction vs random is computed on its own (configurations,
+seeds), against random on exactly those.
+
+One jit per policy: a chunk of rollouts vmapped together; chunks of equal size reuse the
+compiled program, and the Python loop over chunks only drives the progress bar.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtouch import policies, rollout
+from jaxtouch.experiments.assets import TimeLimitReached
+from jaxtouch.experiments.configs import severity_thirds, stable_id
+from jaxtouch.experiments.results import mean_std, stat
+from jaxtouch.fileio import atomic_path
+from jaxtouch.objects import ObjectSpec
+
+SEED_MEANING = ("evaluation seed: picks a rollout's initial random touches, the touch noise of every vertex and the "
+                "random policy's choices; the same for every policy (paired). Models are trained once.")
+
+
+def make_policy(name: str, spec: ObjectSpec, assets, oracle_candidates: int | None):
+    """The policy `name` with this run's fitted GP / trained acquisition (a pytree: a jit argument)."""
+    if name == "gp":
+        return policies.make("gp", spec, gp_params=assets.baselines(spec.name)[1])
+    if name == "learned":
+        return policies.make("learned", spec, acquisition_path=assets.acquisition_path(spec.name))
+    return policies.make(name, spec, oracle_batch_size=oracle_candidates)
+
+
+def _rollouts(params, policy, vertices, keys, *, ensemble, spec, budget):
+    """Rollouts of one policy for a chunk of (configuration, key) pairs, vmapped."""
+    belief_fn = functools.partial(ensemble.belief, params)
+
+    def one(v, k):
+        result = rollout.rollout(policy, belief_fn, spec, v, k, budget)
+        return result.errors, result.vertex_ids
+
+    return jax.vmap(one)(vertices, keys)
+
+
+def run_policy(name: str, policy, estimator, vertices: np.ndarray, keys, budget: int,
+               chunk: int, cache_dir=None,
+               deadline: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Roll policy `name` out on every (seed, configuration) pair, in chunks with progress.
+
+    Args:
+      name: policy name (for the progress bar).
+      policy: the policy pytree (`make_policy`).
+      estimator: the trained Estimator (its belief drives every policy).
+      vertices: (B, N, 3) configurations.
+      keys: (S, B) rollout keys.
+      budget: touches per rollout.
+      chunk: rollouts per compiled call.
+      cache_dir: if given, every finished chunk is saved there and reused by a rerun
+        (same policy, sizes and keys), so a long evaluation survives interruption.
+      deadline: `time.time()` after which no new chunk starts (raises TimeLimitReached).
+
+    Returns:
+      errors (S, B, budget) and vertex_ids (S, B, budget), numpy.
+    """
+    from tqdm.auto import tqdm
+
+    spec = estimator.spec
+    seeds, b = keys.shape[:2]
+    flat_keys = keys.reshape((seeds * b,) + keys.shape[2:])
+    config_index = np.tile(np.arange(b), seeds)
+    fn = jax.jit(functools.partial(_rollouts, ensemble=estimator.ensemble, spec=spec, budget=budget))
+    total = seeds * b
+    chunk = max(1, min(chunk, total))
+    errors, chosen = [], []
+    vertices = jnp.asarray(vertices)
+    with tqdm(total=total, desc=f"{spec.name} {name}", unit="rollout", dynamic_ncols=True) as bar:
+        for start in range(0, total, chunk):
+            keep = min(chunk, total - start)
+            cached = None if cache_dir is None else Path(cache_dir) / f"chunk{start:06d}.npz"
+            if cached is not None and cached.is_file():
+                with np.load(cached) as z:
+                    e, v = z["errors"], z["vertex_ids"]
+            else:
+                if deadline is not None and time.time() > deadline:
+                    raise TimeLimitReached(f"{spec.name} {name}: stopped after {start}/{total} rollouts")
+                idx = np.arange(start, start + chunk) % total          # the last chunk wraps; extras dropped
+                e, v = fn(estimator.params, policy, vertices[config_index[idx]], flat_keys[idx])
+                e, v = np.asarray(e)[:keep], np.asarray(v)[:keep]
+                if cached is not None:
+                    save_raw(cached, {"errors": e, "vertex_ids": v})
+            errors.append(e)
+            chosen.append(v)
+            bar.update(keep)
+    errors = np.concatenate(errors).reshape(seeds, b, budget)
+    chosen = np.concatenate(chosen).reshape(seeds, b, budget)
+    return errors, chosen
+
+
+def paired_reduction(errors: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per-seed % reduction after every touch: 100 (E_ref - E) / E_ref of config-mean errors.
+
+    Args:
+      errors: (S, B, K) a policy's errors.
+      reference: (S', B', K) random's errors with S' >= S and B' >= B (the same keys).
+
+    Returns:
+      (S, K) per-seed reductions on the policy's own seeds and configurations.
+    """
+    s, b = errors.shape[:2]
+    ref = reference[:s, :b].mean(axis=1)
+    return 100.0 * (ref - errors.mean(axis=1)) / ref
+
+
+def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray]]:
+    """Active sensing on `obj`: every policy of the preset, paired with random.
+
+    Returns:
+      (payload, csv rows, raw arrays): the raw arrays (per-configuration errors at each
+      budget, the evaluated test ids) feed the occlusion experiment and the figures.
+    """
+    cfg = assets.config
+    dataset = assets.dataset(obj)
+    spec = dataset.spec
+    est = assets.estimator(obj, "xattn")
+    budget = spec.max_budget
+    budgets = list(spec.budgets)
+    ids = assets.test_subset(obj, cfg.active_configs)
+    vertices = dataset.test.positions[ids]
+    thirds = severity_thirds(dataset.test.severity)[ids]
+    key = jax.random.fold_in(jax.random.key(cfg.seed), stable_id(f"active/{obj}"))
+    all_keys = rollout.rollout_keys(key, cfg.active_seeds, len(ids))
+
+    raw: dict[str, np.ndarray] = {"test_ids": ids, "thirds": thirds, "budgets": np.asarray(budgets)}
+    policies_out: dict[str, Any] = {}
+    errors_by_policy: dict[str, np.ndarray] = {}
+    names = ["random"] + [p for p in cfg.policies if p != "random"]
+    for name in names:
+        n_configs, seeds = cfg.policy_size(name)
+        n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
+        chunk = cfg.oracle_batch_size if name == "oracle" else cfg.batch_size
+        candidates = cfg.oracle_candidates if spec.n_vertices > (cfg.oracle_candidates or spec.n_vertices) else None
+        t0 = time.perf_counter()
+        assets.log(f"active/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")
+        cache = Path(assets.out_dir) / ".partial" / f"{cfg.name}-active_{obj}-{name}-{n_configs}x{seeds}-c{chunk}"
+        policy = make_policy(name, spec, assets, candidates)
+        errors, chosen = run_policy(name, policy, est, vertices[:n_configs], all_keys[:seeds, :n_configs], budget,
+                                    chunk, cache_dir=cache, deadline=getattr(assets, "deadline", None))
+        seconds = time.perf_counter() - t0
+        errors_by_policy[name] = errors
+        raw[f"errors_{name}"] = errors
+        raw[f"vertex_ids_{name}"] = chosen
+        curve_mean, curve_std = mean_std(errors.mean(axis=1))
+        policies_out[name] = {
+            "n_configs": int(n_configs), "seeds": int(seeds), "seconds": round(seconds, 2),
+            "error": [stat(errors.mean(axis=1)[:, k - 1]) for k in budgets],
+            "curve": {"mean": curve_mean.tolist(), "std": curve_std.tolist()},
+        }
+        assets.log(f"active/{obj}: {name} done in {seconds:.1f}s "
+                   f"({seconds / max(1, n_configs * seeds):.2f}s per rollout)")
+
+    reduction: dict[str, list] = {}
+    reduction_curve: dict[str, dict] = {}
+    rows = []
+    for name, errors in errors_by_policy.items():
+        red = paired_reduction(errors, errors_by_policy["random"])             # (S, K)
+        reduction[name] = [stat(red[:, k - 1]) for k in budgets]
+        m, s = mean_std(red)
+        reduction_curve[name] = {"mean": m.tolist(), "std": s.tolist()}
+        for seed in range(errors.shape[0]):
+            for k in budgets:
+                rows.append({"object": obj, "policy": name, "seed": seed, "budget": k,
+                             "n_configs": errors.shape[1], "error": float(errors[seed, :, k - 1].mean()),
+                             "reduction_vs_random": float(red[seed, k - 1])})
+    payload = {
+        "object": obj, "budgets": budgets, "initial_touches": spec.initial_touches, "max_budget": budget,
+        "seed_meaning": SEED_MEANING, "config_ids": ids.tolist(), "policies": policies_out,
+        "reduction_vs_random": reduction, "reduction_curve": reduction_curve,
+        "models": assets.provenance(obj),
+    }
+    return payload, rows, raw
+
+
+def save_raw(path, raw: dict[str, np.ndarray]) -> None:
+    """Atomic .npz of an experiment's raw arrays."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **raw)

@@ -1,0 +1,164 @@
+"""Presets of the reproduction: what `jaxtouch reproduce --preset NAME` runs.
+
+A preset is a frozen, typed config; the three below differ only in size. Each preset's
+docstring says the command, the machine it is meant for, its measured runtime and the
+expected result (measured numbers are in the README and the committed report).
+
+Seeds: an *evaluation seed* picks random touch sets, touch noise and the initial random
+touches of a rollout; a *training seed* initializes and trains an ensemble or policy.
+Every experiment in every preset evaluates one trained model per (object, architecture)
+over several evaluation seeds; the report says so next to every std.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from jaxtouch.errors import UnknownNameError
+
+ALL_POLICIES = ("random", "variance", "gp", "learned", "oracle")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceConfig:
+    """Everything that sets the size of a reproduction run."""
+
+    name: str
+    """Preset name, recorded in every result file (a result of another preset is recomputed)."""
+    data: str = "shipped"
+    """'shipped' (data/<object>.npz) or 'synthetic' (`jaxtouch.data.synthetic`, for tests)."""
+    synthetic_configs: int = 60
+    """Configurations per object when `data == 'synthetic'`."""
+    train: bool = False
+    """False: use the shipped checkpoints. True: train every estimator, baseline and
+    acquisition policy from scratch into `<out>/checkpoints` (skipping finished ones)."""
+    train_steps: int | None = None
+    """Adam steps per ensemble member when training; None keeps TrainConfig's default (2,500)."""
+    train_batch_size: int | None = None
+    """Configurations per member per Adam step (and validation configurations); None: defaults."""
+    members: int = 5
+    """Ensemble members when training (the paper's M = 5)."""
+    model_width: int | None = None
+    """Token width d when training; None keeps ModelConfig's default (the paper's 128)."""
+    acquisition_preset: str = "default"
+    """The learned acquisition's training schedule, a name of `jaxtouch.acquisition.TRAIN_PRESETS`
+    ('default' is the shipped checkpoints' schedule)."""
+    baseline_fit_sets: int | None = None
+    """Train touch sets the IDW power and GP are fitted on; None keeps the fits' defaults."""
+    gp_kernels: tuple[str, ...] | None = None
+    """GP kernel families the fit chooses between; None: all of the fit's default families."""
+    gp_fit_steps: int | None = None
+    """Adam steps of the GP marginal-likelihood fit; None keeps its default."""
+    training_seed: int = 0
+    """Seed of every training run (ensembles, baselines, acquisition)."""
+
+    estimation_seeds: int = 3
+    """Evaluation seeds of Table I, the ablation and the soft body (the paper: 3)."""
+    estimation_configs: int | None = None
+    """Test configurations of the estimation experiments; None: the whole test split."""
+    active_seeds: int = 10
+    """Evaluation seeds of the cheap active-sensing policies (the paper: up to 10)."""
+    active_configs: int | None = None
+    """Test configurations of the cheap policies; None: the whole test split."""
+    oracle_seeds: int = 10
+    """Evaluation seeds of the EER oracle, a prefix of the cheap policies' seeds."""
+    oracle_configs: int | None = None
+    """Test configurations of the oracle, a prefix of the cheap policies' configurations."""
+    policies: tuple[str, ...] = ALL_POLICIES
+    """Active-sensing policies; 'random' is the reference and always runs."""
+    active_objects: tuple[str, ...] = ("cloth", "rope", "softbody")
+    """Objects of the active-sensing experiments (Table II is cloth)."""
+    occlusion_objects: tuple[str, ...] = ("cloth", "rope")
+    """Objects of the occlusion experiment (thirds of their active-sensing test configurations)."""
+    oracle_candidates: int | None = 200
+    """Candidate reconstructions the oracle runs at once (bounds memory); None: all N."""
+    qualitative_touches: int = 15
+    """Touches of the qualitative figure (the paper: 15)."""
+    batch_size: int = 16
+    """Configurations (times seeds) evaluated at once in estimation and cheap rollouts."""
+    oracle_batch_size: int = 2
+    """Oracle rollouts run at once (each reconstructs N candidates per step)."""
+    seed: int = 0
+    """Root evaluation key: every experiment folds its name and the object into it."""
+
+    def __post_init__(self):
+        if self.data not in ("shipped", "synthetic"):
+            raise UnknownNameError(f"preset data must be 'shipped' or 'synthetic', got {self.data!r}")
+        unknown = sorted(set(self.policies) - set(ALL_POLICIES))
+        if unknown:
+            raise UnknownNameError(f"unknown policies {unknown}; known: {', '.join(ALL_POLICIES)}")
+        if "random" not in self.policies:
+            object.__setattr__(self, "policies", ("random",) + tuple(self.policies))
+
+    def cheap_size(self) -> tuple[int | None, int]:
+        return self.active_configs, self.active_seeds
+
+    def policy_size(self, policy: str) -> tuple[int | None, int]:
+        """(configurations, seeds) a policy is evaluated on; the oracle gets its own budget."""
+        if policy == "oracle":
+            n = self.oracle_configs if self.active_configs is None else (
+                self.active_configs if self.oracle_configs is None else min(self.oracle_configs, self.active_configs))
+            return n, min(self.oracle_seeds, self.active_seeds)
+        return self.active_configs, self.active_seeds
+
+
+def tiny() -> ReproduceConfig:
+    """The test preset: synthetic data, tiny freshly trained models; the whole pipeline.
+
+    Command: used by tests/test_reproduce.py (not a CLI preset of its own, but
+    `jaxtouch reproduce --preset tiny --out /tmp/t` runs it too).
+    Runtime: well under two minutes on a 2-core CPU.
+    Expected result: a REPORT.md with every section filled; the numbers mean nothing
+    (tiny models on synthetic shapes).
+    """
+    return ReproduceConfig(
+        name="tiny", data="synthetic", synthetic_configs=30, train=True, train_steps=10, members=2,
+        train_batch_size=4, model_width=16, acquisition_preset="tiny", baseline_fit_sets=8,
+        gp_kernels=("rbf",), gp_fit_steps=10,
+        estimation_seeds=2, estimation_configs=6, active_seeds=2, active_configs=6,
+        oracle_seeds=1, oracle_configs=3, batch_size=6, oracle_batch_size=3,
+    )
+
+
+def quick() -> ReproduceConfig:
+    """Shipped data and checkpoints on a subset of the test configurations.
+
+    Command: `jaxtouch reproduce --preset quick --out results/quick`
+    Machine: a 2-core CPU (the development machine); runtime stated in the README.
+    Expected result: every section of the report filled. Estimation numbers over 30
+    configurations x 3 seeds; cheap policies over 30 configurations x 3 seeds; the oracle
+    over a few configurations, so its std is wide and its verdicts are less certain.
+    """
+    return ReproduceConfig(
+        name="quick", data="shipped", train=False,
+        estimation_seeds=3, estimation_configs=30,
+        active_seeds=3, active_configs=30, oracle_seeds=1, oracle_configs=3,
+    )
+
+
+def paper() -> ReproduceConfig:
+    """The full protocol of the paper, trained from scratch.
+
+    Command: `jaxtouch reproduce --preset paper --out DIR`, in pieces with `--only`
+    (the README lists the GPU sequence; each piece is resumable and skips finished work).
+    Machine: one GPU (H100); wall time measured and stated in the README.
+    Expected result: Table I / ablation / soft body over the whole test split x 3 seeds;
+    active sensing over the whole test split x 10 seeds for every policy.
+    """
+    return ReproduceConfig(
+        name="paper", data="shipped", train=True,
+        estimation_seeds=3, estimation_configs=None,
+        active_seeds=10, active_configs=None, oracle_seeds=10, oracle_configs=None,
+        batch_size=64, oracle_batch_size=8,
+    )
+
+
+PRESETS = {"tiny": tiny, "quick": quick, "paper": paper}
+
+
+def get_preset(name: str) -> ReproduceConfig:
+    """The preset called `name`; UnknownNameError lists the known ones."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise UnknownNameError(f"unknown preset {name!r}; known presets: {', '.join(PRESETS)}") from None

@@ -1,0 +1,166 @@
+"""REPORT.md: every number of the paper beside ours, a verdict per claim, the figures.
+
+`write_report(results_dir)` reads the result files in `results_dir` (and nothing else),
+so the report can be regenerated at any time from a finished or partial run; sections of
+experiments that have not run say so. Written atomically.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+from pathlib import Path
+from typing import Any
+
+from jaxtouch.experiments import claims as claims_lib
+from jaxtouch.experiments import tables, verdict
+from jaxtouch.experiments.results import maybe_read
+from jaxtouch.fileio import atomic_path
+
+RESULT_NAMES = ("table1", "ablation", "softbody", "active_cloth", "active_rope", "active_softbody", "occlusion",
+                "qualitative", "vision")
+FIGURES = {
+    "qualitative": ("figures/qualitative.png", "(a) The two most crumpled test cloths from 15 touches."),
+    "active_budget": ("figures/active_budget.png", "(b) Error reduction over random vs touches, per policy."),
+    "occlusion": ("figures/occlusion.png", "(c) Learned and oracle gain per occlusion third."),
+}
+
+
+def read_all(results_dir: str | os.PathLike) -> dict[str, dict | None]:
+    return {name: maybe_read(results_dir, name) for name in RESULT_NAMES}
+
+
+def _claim_block(claim: verdict.Claim) -> str:
+    lines = [f"**{claim.statement}** — verdict: **{claim.verdict}**", ""]
+    if claim.cells:
+        rows = []
+        for c in claim.cells:
+            paper = (f"{c.paper[0]:+.1f}" if c.paper[0] == c.paper[1] else f"{c.paper[0]:+.1f} to {c.paper[1]:+.1f}")
+            ours = "—" if not c.measured else (f"{c.ours:+.1f} ± {c.std:.1f} ({c.seeds} seeds)" if c.seeds > 1
+                                                 else f"{c.ours:+.1f} (1 seed, no spread)")
+            if c.agrees is None:
+                agrees = "not measured"
+            else:
+                agrees = "within spread" if c.agrees else f"**differs** by {c.distance:.1f}"
+            rows.append([c.label, paper, ours, agrees])
+        lines += [tables.markdown_table(["number", "paper", "ours", "agreement"], rows), ""]
+    for check in claim.checks:
+        mark = {True: "yes", False: "**no**", None: "not measured"}[check.passed]
+        lines.append(f"- {check.description}: {mark}")
+    if claim.note:
+        lines.append(f"- Note: {claim.note}")
+    return "\n".join(lines) + "\n"
+
+
+def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
+    rows = []
+    for name, doc in results.items():
+        if doc is None:
+            continue
+        secs = doc.get("seconds")
+        rows.append([name, doc.get("preset", "?"), "—" if secs is None else f"{secs:.0f}"])
+    return rows
+
+
+def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = None) -> str:
+    """The report's markdown from result documents."""
+    run_info = run_info or {}
+    all_claims = claims_lib.build_claims(results)
+    by_section: dict[str, list] = {}
+    for c in all_claims:
+        by_section.setdefault(c.section, []).append(c)
+    counts = {v: sum(c.verdict == v for c in all_claims)
+              for v in (verdict.HOLDS, verdict.PARTLY, verdict.FAILS, verdict.UNMEASURED)}
+    presets = sorted({d.get("preset") for d in results.values() if d})
+    out = [
+        "# jaxtouch: reproduction of the paper's tables and figures",
+        "",
+        f"Preset: **{', '.join(presets) or 'none'}**. Generated {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M UTC}"
+        f" by `{run_info.get('command', 'jaxtouch reproduce')}`"
+        + (f" on {run_info['machine']}" if run_info.get("machine") else "") + ".",
+        "Every number below is read from the result files in this directory; only the paper's reference numbers "
+        "(`jaxtouch/experiments/paper.py`) are typed in.",
+        "",
+        f"Claims: {counts[verdict.HOLDS]} hold, {counts[verdict.PARTLY]} partly, {counts[verdict.FAILS]} do not hold, "
+        f"{counts[verdict.UNMEASURED]} not measured.",
+        "",
+        "## Verdict rule",
+        "",
+        f"- A number **agrees** with the paper when our mean over seeds lies within {verdict.SPREAD_FACTOR:g} std "
+        "(sample std over our seeds) of the paper's value, or of the paper's range where it gives one. "
+        "With a single seed there is no spread and only an exact match agrees.",
+        "- A claim **holds** when every number agrees and every direction/ordering check of the claim passes; "
+        "it **does not hold** when none of its checks pass (or, without checks, no number agrees); "
+        "otherwise it holds **partly**.",
+        "- † in a table: ours differs from the paper by more than the seeds' spread (as above).",
+        "",
+        "## Summary",
+        "",
+        tables.markdown_table(["claim", "verdict", "numbers differing beyond the spread"], [
+            [c.title or c.statement, c.verdict,
+             ", ".join(x.label for x in c.differing_cells) or "none"] for c in all_claims]),
+        "",
+        "## What a seed is",
+        "",
+    ]
+    for name in ("table1", "ablation", "softbody", "active_cloth", "active_rope", "active_softbody", "occlusion"):
+        doc = results.get(name)
+        if doc and doc.get("seed_meaning"):
+            out.append(f"- `{name}`: {doc['seed_meaning'].rstrip('.')}.")
+    out += ["- Every model (ensembles, baselines, acquisition) is trained once, with training seed 0; the std is "
+            "over evaluation seeds, so it does not include the spread between training runs.", ""]
+
+    t1, ab, sb = results.get("table1"), results.get("ablation"), results.get("softbody")
+    out += ["## Table I: estimator vs GPIS and IDW (random touch sets)", "", tables.table1(t1), ""]
+    if t1:
+        for obj in t1["objects"]:
+            n = t1["objects"][obj]["n_configs"]
+            out += [f"Absolute errors, {obj} ({n} test configs x {t1['seeds']} seeds):", "",
+                    tables.errors_table(t1, obj, ("estimator", "gpis", "idw")), ""]
+    out += [_claim_block(c) for c in by_section.get("Table I", [])]
+    out += ["## Ablation: cross-attention vs global pool (cloth)", "", tables.ablation(ab), ""]
+    out += [_claim_block(c) for c in by_section.get("Ablation", [])]
+    out += ["## Soft body: estimator vs GPIS", "", tables.softbody(sb), ""]
+    out += [_claim_block(c) for c in by_section.get("Soft body", [])]
+    ac = results.get("active_cloth")
+    out += ["## Table II: active sensing on cloth (% error reduction vs random)", "", tables.table2(ac), ""]
+    if ac:
+        out += ["Evaluated on " + ", ".join(f"{p}: {d['n_configs']} configs x {d['seeds']} seeds ({d['seconds']:.0f}s)"
+                                            for p, d in ac["policies"].items()) + ".", ""]
+    out += [_claim_block(c) for c in by_section.get("Table II", [])]
+    out += ["## Active sensing on rope and soft body", ""]
+    for obj in ("rope", "softbody"):
+        out += [f"### {obj}", "", tables.active(results.get(f"active_{obj}"), obj), ""]
+    out += [_claim_block(c) for c in by_section.get("Active sensing: rope and soft body", [])]
+    oc = results.get("occlusion")
+    out += ["## Occlusion: gain over random per severity third", ""]
+    for obj in ("cloth", "rope"):
+        out += [f"### {obj}", "", tables.occlusion(oc, obj), ""]
+    out += [_claim_block(c) for c in by_section.get("Occlusion", [])]
+    out += ["## Vision available", ""]
+    if results.get("vision") is None:
+        out += ["Not run in this reproduction: `vision.json` is written by the vision experiment "
+                "(`jaxtouch/experiments/vision.py`, a separate issue) into this directory; rerun "
+                "`jaxtouch reproduce --only report` afterwards and this section fills in.", ""]
+    out += [_claim_block(c) for c in by_section.get("Vision available", [])]
+    out += ["## Figures", ""]
+    for key, (rel, caption) in FIGURES.items():
+        out += [f"![{caption}]({rel})", "", caption, ""]
+    qd = results.get("qualitative")
+    if qd:
+        errs = "; ".join(f"config {i}: random {r * 1000:.1f} mm, learned {l * 1000:.1f} mm" for i, r, l in zip(
+            qd["test_ids"], qd["policies"]["random"]["final_error"], qd["policies"]["learned"]["final_error"]))
+        out += [f"Figure (a) errors after {qd['touches']} touches: {errs}.", ""]
+    out += ["## Run time", "", tables.markdown_table(["result", "preset", "seconds"], _seconds(results)), ""]
+    if run_info.get("wall_s") is not None:
+        out += [f"This invocation's wall time: {run_info['wall_s']:.0f} s.", ""]
+    return "\n".join(out)
+
+
+def write_report(results_dir: str | os.PathLike, run_info: dict[str, Any] | None = None) -> Path:
+    """Render REPORT.md from the results in `results_dir`, atomically; returns its path."""
+    path = Path(results_dir) / "REPORT.md"
+    text = render(read_all(results_dir), run_info)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return path

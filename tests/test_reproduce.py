@@ -1,0 +1,92 @@
+"""End to end: the tiny preset (synthetic data, tiny models trained here) through the whole
+reproduce pipeline, the report, skipping finished parts, and the CLI's errors."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+
+import pytest
+
+from jaxtouch.cli import main
+from jaxtouch.errors import UnknownNameError
+from jaxtouch.experiments.presets import get_preset
+from jaxtouch.reproduce import build_parts, reproduce, select
+
+SECTIONS = (
+    "## Verdict rule", "## Summary", "## What a seed is", "## Table I", "## Ablation", "## Soft body",
+    "## Table II", "## Active sensing on rope and soft body", "## Occlusion", "## Vision available", "## Figures",
+    "## Run time",
+)
+RESULTS = ("table1", "ablation", "softbody", "active_cloth", "active_rope", "active_softbody", "occlusion",
+           "qualitative")
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    lines: list[str] = []
+    t0 = time.perf_counter()
+    report = reproduce(get_preset("tiny"), out, log=lines.append)
+    return out, report, lines, time.perf_counter() - t0
+
+
+@pytest.mark.slow
+def test_tiny_preset_writes_a_full_report(tiny_run):
+    out, report, lines, _ = tiny_run
+    assert report == out / "REPORT.md"
+    text = report.read_text()
+    for section in SECTIONS:
+        assert section in text, section
+    for name in RESULTS:
+        doc = json.loads((out / f"{name}.json").read_text())
+        assert doc["preset"] == "tiny"
+    for png in ("qualitative", "active_budget", "occlusion"):
+        assert (out / "figures" / f"{png}.png").stat().st_size > 10_000
+        assert f"(figures/{png}.png)" in text
+    # Every claim but the vision one (a separate experiment) is measured.
+    verdicts = re.findall(r"verdict: \*\*(.+?)\*\*", text)
+    assert len(verdicts) >= 15
+    assert verdicts.count("not measured") == 1
+    assert "| — |" not in text.split("## Vision available")[0]
+    assert all(re.match(r"\[ *\d+\.\d+s\]", line) for line in lines)    # progress with elapsed time
+
+
+@pytest.mark.slow
+def test_rerun_skips_finished_parts(tiny_run):
+    out, _, _, first = tiny_run
+    before = (out / "table1.json").read_text()
+    lines: list[str] = []
+    t0 = time.perf_counter()
+    reproduce(get_preset("tiny"), out, log=lines.append)
+    assert time.perf_counter() - t0 < first / 3
+    skipped = [line for line in lines if "done already, skipped" in line]
+    assert len(skipped) == len(build_parts(get_preset("tiny"))) - 2          # all but figures and report
+    assert (out / "table1.json").read_text() == before
+
+
+def test_select_parts_by_name_and_group():
+    parts = build_parts(get_preset("paper"))
+    assert [p.name for p in select(parts, ["table1", "report"])] == ["table1", "report"]
+    assert all(p.group == "train" for p in select(parts, ["train"]))
+    assert "train-cloth-deepsets" in [p.name for p in select(parts, ["train"])]
+    with pytest.raises(UnknownNameError, match="unknown part"):
+        select(parts, ["tabel1"])
+    assert not any(p.group == "train" for p in build_parts(get_preset("quick")))
+
+
+def test_cli_errors(tmp_path, capsys):
+    assert main(["reproduce", "--preset", "nope", "--out", str(tmp_path)]) == 2
+    assert "jaxtouch: error: unknown preset 'nope'" in capsys.readouterr().err
+    assert main(["reproduce", "--preset", "quick", "--out", str(tmp_path), "--only", "tabel1"]) == 2
+    assert main(["reproduce", "--preset", "paper", "--out", str(tmp_path), "--list"]) == 0
+    assert "acquisition-softbody" in capsys.readouterr().out
+
+
+def test_report_alone_from_no_results(tmp_path):
+    """The report part reads whatever results exist; with none, every claim is 'not measured'."""
+    report = reproduce(get_preset("quick"), tmp_path, only=["figures", "report"], log=lambda _: None)
+    text = report.read_text()
+    assert "not measured" in text and "## Table II" in text
+    assert not list(tmp_path.glob("*.json"))
