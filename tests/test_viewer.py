@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import select
 import shutil
 import subprocess
+import sys
 import threading
+import time
 import urllib.error
 import urllib.request
 
@@ -136,3 +140,101 @@ def test_page_touches_through_the_server(url, session, tmp_path):
     img = matplotlib.image.imread(shot)
     left, right = img[:, : WINDOW[0] // 2], img[:, WINDOW[0] // 2 :]
     assert red_pixels(left).sum() > 20 and red_pixels(right).sum() > 20, "touch marks missing in a view"
+
+
+class DevTools:
+    """Chromium's DevTools protocol over `--remote-debugging-pipe` (commands on fd 3, replies
+    on fd 4, NUL-separated JSON): real mouse events without a websocket library."""
+
+    def __init__(self, args):
+        cmd_read, self._write = os.pipe()
+        self._read, reply_write = os.pipe()
+
+        # bash moves the pipe ends onto fds 3 and 4 (a preexec_fn would fork a JAX process; dash
+        # cannot name fds above 9).
+        wire = f'exec "$@" 3<&{cmd_read} 4>&{reply_write}'
+        self.proc = subprocess.Popen(["bash", "-c", wire, "bash", *args, "--remote-debugging-pipe", "about:blank"],
+                                     pass_fds=(cmd_read, reply_write), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(cmd_read)
+        os.close(reply_write)
+        self._buffer, self._id = b"", 0
+
+    def send(self, method, params=None, session=None, timeout=60.0):
+        self._id += 1
+        message = {"id": self._id, "method": method, "params": params or {}}
+        if session:
+            message["sessionId"] = session
+        os.write(self._write, json.dumps(message).encode() + b"\0")
+        deadline = time.monotonic() + timeout
+        while True:
+            while b"\0" in self._buffer:
+                raw, self._buffer = self._buffer.split(b"\0", 1)
+                reply = json.loads(raw)
+                if reply.get("id") == self._id:
+                    assert "error" not in reply, reply["error"]
+                    return reply["result"]
+            left = deadline - time.monotonic()
+            assert left > 0, f"DevTools {method} timed out"
+            if select.select([self._read], [], [], left)[0]:
+                chunk = os.read(self._read, 1 << 20)
+                assert chunk, "chromium closed the DevTools pipe"
+                self._buffer += chunk
+
+    def close(self):
+        self.proc.kill()
+        self.proc.wait()
+        os.close(self._write)
+        os.close(self._read)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
+def test_clicking_a_vertex_touches_it(url, session, tmp_path):
+    """A real mouse click on the object's vertex 150 in the browser touches vertex 150."""
+    call(url, "/api/reset", {})
+    tools = DevTools([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                      "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                      f"--user-data-dir={tmp_path / 'cdp-profile'}", f"--window-size={WINDOW[0]},{WINDOW[1]}"])
+    try:
+        target = tools.send("Target.createTarget", {"url": url})["targetId"]
+        page_session = tools.send("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+
+        def evaluate(expression):
+            result = tools.send("Runtime.evaluate", {"expression": expression, "returnByValue": True}, page_session)
+            return result["result"].get("value")
+
+        def wait_for(expression, value, seconds=60.0):
+            deadline = time.monotonic() + seconds
+            while evaluate(expression) != value:
+                assert time.monotonic() < deadline, f"{expression} never became {value!r}"
+                time.sleep(0.1)
+
+        wait_for("document.body && document.body.dataset.ready", "1")
+        x, y = evaluate("(() => { const r = document.getElementById('object').getBoundingClientRect();"
+                        " const p = objectProjection[150]; return [r.left + p[0], r.top + p[1]]; })()")
+        for kind in ("mousePressed", "mouseReleased"):
+            tools.send("Input.dispatchMouseEvent", {"type": kind, "x": x, "y": y, "button": "left", "clickCount": 1}, page_session)
+        wait_for("document.body.dataset.touches", "1")
+        assert evaluate("state.touches.map(t => t.vertex)") == [150]
+        assert session.touches.vertex_ids.tolist() == [150]
+        assert evaluate("state.next.vertex") == session.state()["next"]["vertex"] != 150
+    finally:
+        tools.close()
+
+
+def test_view_command_serves_and_fails_safely(tmp_path_factory):
+    models = session_models(tmp_path_factory)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    bad = subprocess.run([sys.executable, "-m", "jaxtouch", "view", "--model", str(models["cloth"]["estimator"]),
+                          "--policy", "variance", "--config-index", "100000"], capture_output=True, text=True, env=env, timeout=300)
+    assert bad.returncode == 2 and bad.stderr.strip().startswith("jaxtouch: error: --config-index 100000 out of range")
+    proc = subprocess.Popen([sys.executable, "-m", "jaxtouch", "view", "--model", str(models["cloth"]["estimator"]),
+                             "--policy", "variance", "--port", "0"], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        served = re.search(r"http://127\.0\.0\.1:\d+/", line)
+        assert served, line
+        status, state = call(served.group(0), "/api/state")
+        assert status == 200 and state["object"] == "cloth" and state["touch_count"] == 0
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
