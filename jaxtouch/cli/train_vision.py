@@ -1,0 +1,73 @@
+"""`jaxtouch train-vision`: train the vision+touch ensemble (the vision experiment's shape prior).
+
+    jaxtouch train-vision --object cloth --members 5 --steps 2500 --out checkpoints/cloth/vision
+
+Reads the dataset and its depth cache (`jaxtouch render-vision`; rendered here first if
+missing). Output appears atomically when training completes; an interrupted run resumes
+from `.<out name>.training/` when the same command is rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("train-vision", help="train the vision+touch estimator ensemble",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", default="cloth", choices=["cloth"], help="object (the camera supports cloth)")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint directory to write")
+    p.add_argument("--data", type=Path, default=None, help="dataset .npz (default: the shipped data/<object>.npz)")
+    p.add_argument("--vision", type=Path, default=None,
+                   help="depth cache .npz (default: data/<object>_vision.npz, rendered if missing)")
+    p.add_argument("--members", type=int, default=5, help="ensemble size M (default 5)")
+    p.add_argument("--steps", type=int, default=2500, help="Adam steps per member (default 2500)")
+    p.add_argument("--points", type=int, default=256, help="depth points per frame (default 256)")
+    p.add_argument("--width", type=int, default=None, help="model width (default 128)")
+    p.add_argument("--batch-size", type=int, default=None, help="configurations per member per step (default 32)")
+    p.add_argument("--seed", type=int, default=0, help="seed of init, sampling and validation split")
+    p.add_argument("--stop-after", type=int, default=None, help="stop after this many total steps (resumable)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from jaxtouch import data, vision
+    from jaxtouch.errors import JaxtouchError
+    from jaxtouch.model import ModelConfig
+    from jaxtouch.objects import get_object
+    from jaxtouch.train import TrainConfig
+    from jaxtouch.vision_train import train_vision
+
+    spec = get_object(args.object)
+    if args.out.exists() and not args.overwrite:
+        raise JaxtouchError(f"{args.out} exists; pass --overwrite to replace it")
+    for name in ("members", "steps", "points", "width", "batch_size"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    source = args.data if args.data is not None else data.dataset_path(args.object)
+    dataset = data.load_dataset(source)
+    if dataset.object != args.object:
+        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+    cache = args.vision if args.vision is not None else vision.vision_path(args.object)
+    if cache.is_file():
+        rendered = vision.load_vision(cache, dataset)
+    else:
+        print(f"{cache} not found: rendering {len(dataset)} depth frames first")
+        rendered = vision.render_dataset(dataset, vision.CameraConfig())
+        vision.save_vision(rendered, cache)
+    model_config = ModelConfig(grid_shape=spec.grid_shape, **({} if args.width is None else {"width": args.width}))
+    train_config = TrainConfig(steps=args.steps, members=args.members, seed=args.seed,
+                               **({} if args.batch_size is None else {"batch_size": args.batch_size}))
+    est = train_vision(dataset, rendered, model_config, train_config, args.out, points=args.points,
+                       progress=not args.no_progress, data_source=str(source), stop_after=args.stop_after)
+    if est is None:
+        print(f"stopped after {args.stop_after} steps; rerun the same command to resume")
+        return 0
+    m = est.metadata
+    print(f"wrote {args.out}: {m['steps_done']} steps in {m['wall_time_s']:.0f} s; validation occluded-vertex error "
+          + ", ".join(f"K={k}: {v * 1000:.1f} mm" for k, v in m["final_val_occluded_error_by_budget"].items()))
+    return 0
