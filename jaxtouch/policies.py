@@ -30,7 +30,6 @@ from typing import Any, ClassVar
 
 import flax.struct
 import jax
-import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch import acquisition, baselines, oracle
