@@ -43,7 +43,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from jaxtouch.errors import TouchesError, UnknownNameError
+from jaxtouch.errors import JaxtouchError, TouchesError, UnknownNameError
 from jaxtouch.objects import ObjectSpec, get_object
 
 INDEX_COLUMNS = ("i", "j", "k")
@@ -408,7 +408,7 @@ def _to_numpy(belief):
 def _rank(spec: ObjectSpec, belief, scores: np.ndarray, policy: str) -> Suggestion:
     scores = np.asarray(scores, np.float64)
     if not np.all(np.isfinite(scores) | (scores == -np.inf)):
-        raise TouchesError(f"policy {policy!r} returned NaN scores; the belief is not finite")
+        raise JaxtouchError(f"policy {policy!r} returned NaN scores: the model's belief is not finite (a corrupt checkpoint?)")
     candidates = np.flatnonzero(np.isfinite(scores))
     order = candidates[np.argsort(-scores[candidates], kind="stable")]
     best = int(order[0])
@@ -434,10 +434,9 @@ def as_touch_set(spec: ObjectSpec, touches) -> TouchSet:
     """Accept a TouchSet, a `(vertex_ids, positions)` pair or a padded `Touches` pytree."""
     from jaxtouch.types import Touches
 
-    if isinstance(touches, TouchSet):
-        if touches.vertex_ids.size and int(touches.vertex_ids.max()) >= spec.n_vertices:
-            raise TouchesError(f"touches: vertex id {int(touches.vertex_ids.max())} out of range for {spec.name}")
-        return touches
+    if isinstance(touches, TouchSet):  # re-validated: it may have been built by hand or for another object
+        counts = np.asarray(touches.counts)
+        return touch_set(spec, np.repeat(touches.vertex_ids, counts), np.repeat(touches.positions, counts, axis=0))
     if isinstance(touches, Touches):
         mask = np.asarray(touches.mask, bool)
         return touch_set(spec, np.asarray(touches.vertex_ids)[mask], np.asarray(touches.positions)[mask])
@@ -452,7 +451,7 @@ def next_touch(
     """Choose the next vertex to touch.
 
     Args:
-      estimator: a loaded `jaxtouch.estimator.Estimator` (anything with `.spec` and `.belief_fn()`).
+      estimator: a loaded `jaxtouch.estimator.Estimator` (its `.spec`, `.ensemble`, `.params` are used).
       touches_or_belief: the touches so far (a TouchSet, a `(vertex_ids, positions)` pair,
         or a padded Touches), or a `Belief` already computed from them.
       policy: 'learned' (default), 'variance', 'gp' or 'random' (oracle needs the truth).
