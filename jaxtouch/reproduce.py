@@ -131,9 +131,18 @@ def build_parts(config: ReproduceConfig) -> list[Part]:
     parts.append(_experiment("occlusion", lambda a: occlusion.run_occlusion(a, config.occlusion_objects)))
     if "learned" in config.policies:
         parts.append(_experiment("qualitative", lambda a: qualitative.run_qualitative(a, "cloth", 2), raw=True))
+    if config.vision:
+        parts.append(_experiment("vision", _run_vision))
     parts.append(Part("figures", "output", run=make_figures, done=lambda ctx: False))
     parts.append(Part("report", "output", run=lambda ctx: write(ctx), done=lambda ctx: False))
     return parts
+
+
+def _run_vision(assets):
+    """The vision-available experiment (its own module, `jaxtouch.experiments.vision`)."""
+    from jaxtouch.experiments import vision
+
+    return vision.run_vision(assets, "cloth")
 
 
 def make_figures(ctx: Context) -> list[Path]:
@@ -244,3 +253,26 @@ def reproduce_cli(preset: str, out: str, only: str | None, force: bool, time_lim
     except FileNotFoundError as e:
         raise JaxtouchError(f"missing file: {e.filename}") from None
     return 0
+
+
+def script_main(parts: Sequence[str], argv: Sequence[str] | None, description: str) -> int:
+    """Entry point of the thin scripts in experiments/: run `parts` of a preset.
+
+    `python experiments/table1.py --preset quick --out results/quick` is the same as
+    `jaxtouch reproduce --preset quick --out results/quick --only table1`.
+    """
+    import argparse
+    import sys
+
+    from jaxtouch.errors import JaxtouchError
+
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", default="quick", help="tiny, quick or paper")
+    parser.add_argument("--out", default="results", help="results directory")
+    parser.add_argument("--force", action="store_true", help="recompute even if the result exists")
+    args = parser.parse_args(argv)
+    try:
+        return reproduce_cli(args.preset, args.out, ",".join(parts), args.force, None)
+    except JaxtouchError as e:
+        print(f"jaxtouch: error: {e}", file=sys.stderr)
+        return 2

@@ -220,3 +220,30 @@ def test_missing_results_are_not_measured():
     built = claims.build_claims({})
     assert built and all(c.verdict == verdict.UNMEASURED for c in built)
     assert tables.table1(None).count(tables.MISSING) == 4 * 4
+
+
+def test_sampled_oracle_scores_equal_the_exact_oracle_on_its_candidates():
+    """The CPU-preset oracle scores a random subset of untouched vertices with the library's
+    tentative errors, and nothing else."""
+    from jaxtouch.ensemble import Ensemble
+    from jaxtouch.experiments.active import SampledOraclePolicy
+    from jaxtouch.model import ModelConfig
+    from jaxtouch.oracle import candidate_errors
+    from jaxtouch.rollout import PolicyContext, Truth
+    from jaxtouch.touch import touch_noise
+
+    spec = get_object("rope")
+    ens = Ensemble(ModelConfig(grid_shape=spec.grid_shape, width=16))
+    params = ens.init(jax.random.key(0), 2)
+    belief_fn = functools.partial(ens.belief, params)
+    vertices = jnp.asarray(data.synthetic("rope", 2, seed=0).positions[0])
+    touches = random_touches(jax.random.key(1), vertices, 5, 8)
+    noise = touch_noise(jax.random.key(2), spec.n_vertices)
+    ctx = PolicyContext(belief=belief_fn(touches), touches=touches, grid=jnp.asarray(spec.grid_coords()),
+                        belief_fn=belief_fn, truth=Truth(vertices=vertices, noise=noise))
+    scores = np.asarray(SampledOraclePolicy(candidates=10).scores(ctx, jax.random.key(3)))
+    exact = np.asarray(candidate_errors(belief_fn, touches, vertices, noise))
+    picked = np.flatnonzero(np.isfinite(scores))
+    assert len(picked) == 10
+    assert not np.any(np.asarray(touches.touched(spec.n_vertices))[picked])
+    np.testing.assert_allclose(-scores[picked], exact[picked], atol=ERROR_ATOL)

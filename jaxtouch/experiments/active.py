@@ -24,7 +24,9 @@ from __future__ import annotations
 import functools
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
+
+import flax.struct
 
 import jax
 import jax.numpy as jnp
@@ -41,8 +43,40 @@ SEED_MEANING = ("evaluation seed: picks a rollout's initial random touches, the 
                 "random policy's choices; the same for every policy (paired). Models are trained once.")
 
 
+@flax.struct.dataclass
+class SampledOraclePolicy:
+    """The EER oracle restricted to `candidates` random untouched vertices per step.
+
+    Only for presets that cannot afford the full oracle on a CPU (N reconstructions per
+    step; about 17 s per step on cloth with the 5-member ensemble on 2 cores). Its gain is
+    a lower bound on the full oracle's; the report says which oracle a result used.
+    """
+
+    candidates: int = flax.struct.field(pytree_node=False)
+    """Untouched candidates scored per step (at most N - touches)."""
+    name: ClassVar[str] = "oracle"
+    needs_truth: ClassVar[bool] = True
+
+    def scores(self, ctx, key):
+        from jaxtouch.oracle import tentative_error
+
+        draw = jnp.where(ctx.touched(), -1.0, jax.random.uniform(key, (ctx.n_vertices,)))
+        _, picked = jax.lax.top_k(draw, self.candidates)
+        errors = jax.vmap(lambda c: tentative_error(ctx.belief_fn, ctx.touches, ctx.truth.vertices,
+                                                    ctx.truth.noise, c))(picked)
+        return jnp.full((ctx.n_vertices,), -jnp.inf).at[picked].set(-errors)
+
+
+def oracle_candidates_per_step(spec: ObjectSpec, config) -> int | None:
+    """Candidates the oracle scores per step under `config` (None: all untouched vertices)."""
+    k = config.oracle_sampled_candidates
+    return None if k is None or k >= spec.n_vertices - spec.max_budget else int(k)
+
+
 def make_policy(name: str, spec: ObjectSpec, assets, oracle_candidates: int | None):
     """The policy `name` with this run's fitted GP / trained acquisition (a pytree: a jit argument)."""
+    if name == "oracle" and oracle_candidates_per_step(spec, assets.config) is not None:
+        return SampledOraclePolicy(candidates=oracle_candidates_per_step(spec, assets.config))
     if name == "gp":
         return policies.make("gp", spec, gp_params=assets.baselines(spec.name)[1])
     if name == "learned":
@@ -193,6 +227,7 @@ def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray
     payload = {
         "object": obj, "budgets": budgets, "initial_touches": spec.initial_touches, "max_budget": budget,
         "seed_meaning": SEED_MEANING, "config_ids": ids.tolist(), "policies": policies_out,
+        "oracle_candidates_per_step": oracle_candidates_per_step(spec, cfg),
         "reduction_vs_random": reduction, "reduction_curve": reduction_curve,
         "models": assets.provenance(obj),
     }

@@ -70,8 +70,14 @@ class ReproduceConfig:
     """Objects of the active-sensing experiments (Table II is cloth)."""
     occlusion_objects: tuple[str, ...] = ("cloth", "rope")
     """Objects of the occlusion experiment (thirds of their active-sensing test configurations)."""
+    oracle_sampled_candidates: int | None = None
+    """None: the exact EER oracle (every untouched vertex scored each step). A number: the
+    oracle scores that many random untouched candidates per step, a cheaper lower bound
+    for CPU presets; the report says so wherever the oracle appears."""
     oracle_candidates: int | None = 200
     """Candidate reconstructions the oracle runs at once (bounds memory); None: all N."""
+    vision: bool = True
+    """Run the vision-available experiment (`jaxtouch.experiments.vision`, needs the depth renders)."""
     qualitative_touches: int = 15
     """Touches of the qualitative figure (the paper: 15)."""
     batch_size: int = 16
@@ -114,9 +120,9 @@ def tiny() -> ReproduceConfig:
     return ReproduceConfig(
         name="tiny", data="synthetic", synthetic_configs=30, train=True, train_steps=10, members=2,
         train_batch_size=4, model_width=16, acquisition_preset="tiny", baseline_fit_sets=8,
-        gp_kernels=("rbf",), gp_fit_steps=10,
-        estimation_seeds=2, estimation_configs=6, active_seeds=2, active_configs=6,
-        oracle_seeds=1, oracle_configs=3, batch_size=6, oracle_batch_size=3,
+        gp_kernels=("rbf",), gp_fit_steps=10, oracle_sampled_candidates=8, vision=False,
+        estimation_seeds=2, estimation_configs=6, active_seeds=2, active_configs=3,
+        oracle_seeds=2, oracle_configs=3, batch_size=6, oracle_batch_size=3,
     )
 
 
@@ -126,13 +132,14 @@ def quick() -> ReproduceConfig:
     Command: `jaxtouch reproduce --preset quick --out results/quick`
     Machine: a 2-core CPU (the development machine); runtime stated in the README.
     Expected result: every section of the report filled. Estimation numbers over 30
-    configurations x 3 seeds; cheap policies over 30 configurations x 3 seeds; the oracle
-    over a few configurations, so its std is wide and its verdicts are less certain.
+    configurations x 3 seeds; cheap policies over 12 configurations x 2 seeds; the oracle
+    over 3 configurations x 1 seed and, to fit a CPU, scoring 32 random candidates per step
+    (a lower bound on the full oracle): its numbers have no spread and its verdicts say so.
     """
     return ReproduceConfig(
         name="quick", data="shipped", train=False,
         estimation_seeds=3, estimation_configs=30,
-        active_seeds=3, active_configs=30, oracle_seeds=1, oracle_configs=3,
+        active_seeds=2, active_configs=12, oracle_seeds=1, oracle_configs=3, oracle_sampled_candidates=32,
     )
 
 

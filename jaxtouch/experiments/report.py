@@ -52,6 +52,14 @@ def _claim_block(claim: verdict.Claim) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _oracle_note(doc: dict | None) -> list[str]:
+    k = (doc or {}).get("oracle_candidates_per_step")
+    if not k:
+        return []
+    return [f"Oracle of this preset: scores {k} random untouched candidates per step instead of all "
+            f"(a CPU-sized lower bound on the full EER oracle's gain; the paper preset scores all).", ""]
+
+
 def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
     rows = []
     for name, doc in results.items():
@@ -127,10 +135,12 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
     if ac:
         out += ["Evaluated on " + ", ".join(f"{p}: {d['n_configs']} configs x {d['seeds']} seeds ({d['seconds']:.0f}s)"
                                             for p, d in ac["policies"].items()) + ".", ""]
+    out += _oracle_note(ac)
     out += [_claim_block(c) for c in by_section.get("Table II", [])]
     out += ["## Active sensing on rope and soft body", ""]
     for obj in ("rope", "softbody"):
         out += [f"### {obj}", "", tables.active(results.get(f"active_{obj}"), obj), ""]
+        out += _oracle_note(results.get(f"active_{obj}"))
     out += [_claim_block(c) for c in by_section.get("Active sensing: rope and soft body", [])]
     oc = results.get("occlusion")
     out += ["## Occlusion: gain over random per severity third", ""]
@@ -140,8 +150,15 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
     out += ["## Vision available", ""]
     if results.get("vision") is None:
         out += ["Not run in this reproduction: `vision.json` is written by the vision experiment "
-                "(`jaxtouch/experiments/vision.py`, a separate issue) into this directory; rerun "
-                "`jaxtouch reproduce --only report` afterwards and this section fills in.", ""]
+                "(`jaxtouch reproduce --only vision`, or `python experiments/vision.py`) into this directory; "
+                "rerun `jaxtouch reproduce --only report` afterwards and this section fills in.", ""]
+    else:
+        vd = results["vision"]
+        rows = [[str(k)] + [tables.fmt_stat(((vd.get("reduction_vs_random") or {}).get(p) or [None] * len(vd["budgets"]))[j])
+                            for p in ("learned", "oracle")] for j, k in enumerate(vd["budgets"])]
+        out += ["% reduction of the occluded vertices' error vs random placement, with the depth camera "
+                "and the vision+touch estimator:", "",
+                tables.markdown_table(["K", "learned", "oracle"], rows), ""]
     out += [_claim_block(c) for c in by_section.get("Vision available", [])]
     out += ["## Figures", ""]
     for key, (rel, caption) in FIGURES.items():
