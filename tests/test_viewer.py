@@ -86,6 +86,16 @@ def test_bad_requests(url, path, body, code, message):
     assert status == code and message in reply["error"]
 
 
+def test_softbody_offers_only_surface_vertices():
+    from jaxtouch.objects import get_object
+    from jaxtouch.viewer.server import topology
+
+    touchable = set(topology(get_object("softbody"))["touchable"])
+    interior = set(np.arange(216).reshape(6, 6, 6)[1:-1, 1:-1, 1:-1].ravel().tolist())
+    assert len(touchable) == 216 - 64 and not touchable & interior
+    assert topology(get_object("cloth"))["touchable"] == list(range(400))
+
+
 def test_page_is_self_contained(session):
     html = page(session).decode()
     assert "/*__BOOT__*/" not in html and '"faces"' in html

@@ -19,6 +19,8 @@ from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 
+import numpy as np
+
 from jaxtouch.errors import JaxtouchError
 from jaxtouch.mesh import is_polyline, polyline_edges, surface_faces
 from jaxtouch.viewer.session import ViewerSession
@@ -28,10 +30,12 @@ MAX_BODY = 1 << 16
 
 
 def topology(spec) -> dict:
-    """What the page draws between vertices: rope edges or surface triangles."""
+    """What the page draws: rope edges or surface triangles, and the vertices a click can
+    touch (a probe reaches only the surface, so a soft body's interior is not offered)."""
     if is_polyline(spec):
-        return {"edges": polyline_edges(spec).tolist(), "faces": []}
-    return {"edges": [], "faces": surface_faces(spec).tolist()}
+        return {"edges": polyline_edges(spec).tolist(), "faces": [], "touchable": list(range(spec.n_vertices))}
+    faces = surface_faces(spec)
+    return {"edges": [], "faces": faces.tolist(), "touchable": np.unique(faces).tolist()}
 
 
 def page(session: ViewerSession) -> bytes:
