@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
+from jaxtouch import sharding
 from jaxtouch.errors import JaxtouchError
 from jaxtouch.metrics import mean_vertex_error
 from jaxtouch.objects import ObjectSpec
@@ -206,6 +207,7 @@ def evaluate(
     initial: int | None = None,
     batch_size: int | None = None,
     sigma: float = SIGMA,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> RolloutResult:
     """Roll `policy` out on every configuration with every seed; jit this at the top.
 
@@ -216,10 +218,15 @@ def evaluate(
       seeds: number of seeds per configuration (static).
       batch_size: rollouts run at once (static); None vmaps all S * B together,
         a smaller value bounds memory (the oracle on cloth needs it).
+      mesh: devices to split the configurations over (`jaxtouch.sharding.evaluate_sharded`,
+        the same rollouts); None or one device: this plain single-device code.
 
     Returns:
       RolloutResult with errors and vertex_ids of shape (seeds, B, budget).
     """
+    if sharding.is_sharded(mesh):
+        return sharding.evaluate_sharded(policy, belief_fn, spec, vertices, key, budget, seeds, initial,
+                                         batch_size, sigma, mesh=mesh)
     b = vertices.shape[0]
     keys = rollout_keys(key, seeds, b).reshape(seeds * b)
     config_index = jnp.tile(jnp.arange(b), seeds)
@@ -262,6 +269,7 @@ def evaluate_policies(
     initial: int | None = None,
     batch_size: int | None = None,
     log: Callable[[str], None] | None = print,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> dict[str, RolloutResult]:
     """Roll every policy out on the same configurations with the same keys (paired).
 
@@ -278,20 +286,26 @@ def evaluate_policies(
       key: PRNG key shared by all policies, so they start from the same random touches
         and see the same noise.
       log: called with one line per finished policy (None: silent).
+      mesh: devices to split the configurations over (see `evaluate`); None: one device.
 
     Returns:
       name -> RolloutResult (numpy) with errors and vertex_ids of shape (seeds, B, budget).
     """
     vertices = jnp.asarray(vertices, jnp.float32)
+    mesh = mesh if sharding.is_sharded(mesh) else None
+    if mesh is not None:
+        belief_params, vertices, key = sharding.replicate((belief_params, vertices, key), mesh)
     results = {}
     for name, policy in policies.items():
         t0 = time.perf_counter()
+        if mesh is not None:
+            policy = sharding.replicate(policy, mesh)
         run = jax.jit(
             lambda p, pol, v, k: evaluate(
-                pol, functools.partial(belief, p), spec, v, k, budget, seeds, initial, batch_size
+                pol, functools.partial(belief, p), spec, v, k, budget, seeds, initial, batch_size, mesh=mesh
             )
         )
-        result = jax.device_get(run(belief_params, policy, vertices, key))
+        result = sharding.to_host(run(belief_params, policy, vertices, key))
         results[name] = result
         if log is not None:
             final = float(result.errors[..., -1].mean())

@@ -42,7 +42,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from jaxtouch import checkpoint
+from jaxtouch import checkpoint, sharding
 from jaxtouch.data import Dataset
 from jaxtouch.ensemble import Ensemble
 from jaxtouch.errors import CheckpointError, DatasetError
@@ -161,6 +161,9 @@ class Trainer:
     ensemble: Ensemble
     config: TrainConfig
     touch_range: tuple[int, int]
+    mesh: jax.sharding.Mesh | None = None
+    """Devices each member's batch is split over (data parallel, params replicated; see
+    jaxtouch/sharding.py for why data, not members). None: the plain single-device step."""
 
     @property
     def optimizer(self) -> optax.GradientTransformation:
@@ -183,6 +186,8 @@ class Trainer:
 
     def member_loss(self, member_params, key, positions):
         touches, truth = self.sample_batch(key, positions)
+        if sharding.is_sharded(self.mesh):
+            touches, truth = sharding.constrain_batch((touches, truth), self.mesh)
         predicted = jax.vmap(self.ensemble.apply_member, in_axes=(None, 0))(member_params, touches)
         return euclidean_loss(predicted, truth)
 
@@ -307,6 +312,7 @@ def train(
     data_source: str | None = None,
     stop_after: int | None = None,
     on_chunk: Callable[[dict[str, float]], None] | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ):
     """Train an ensemble on `dataset`'s train split and write its checkpoint to `out_dir`.
 
@@ -320,6 +326,9 @@ def train(
       stop_after: stop once this many steps are done (total, counting earlier runs),
         leaving the resumable state for a later call; for time-sliced jobs.
       on_chunk: called with each metrics row (step, train_loss, val_error, ...).
+      mesh: devices to split each member's batch over (`jaxtouch.sharding.make_mesh`);
+        None or one device: the plain single-device path. The batch size must divide
+        by the device count.
 
     Returns:
       The trained `Estimator`, or None if `stop_after` stopped training before the end.
@@ -339,7 +348,11 @@ def train(
 
     ensemble = Ensemble(model_config)
     touch_range = resolve_touch_range(train_config, spec)
-    trainer = Trainer(ensemble, train_config, touch_range)
+    mesh = mesh if sharding.is_sharded(mesh) else None
+    if mesh is not None and train_config.batch_size % mesh.size:
+        raise sharding.ShardingError(
+            f"batch size {train_config.batch_size} does not split over {mesh.size} devices")
+    trainer = Trainer(ensemble, train_config, touch_range, mesh)
     root = jax.random.key(train_config.seed)
     data_key = jax.random.fold_in(root, _DATA_STREAM)
     budgets = tuple(spec.budgets)
@@ -351,10 +364,15 @@ def train(
     data_hash = dataset_hash(dataset)
     identity = {"model": model_config.to_dict(), "train": train_config.to_dict(), "dataset_sha256": data_hash}
 
+    if mesh is not None:
+        fit_positions, val_positions, val_sets, data_key = sharding.replicate(
+            (fit_positions, val_positions, val_sets, data_key), mesh)
     chunk_fn = functools.partial(_train_chunk, trainer)
     val_fn = functools.partial(_validate, ensemble, touch_sets=val_sets, positions=val_positions)
 
     state, rows, wall_before = _resume_or_init(work, trainer, root, identity)
+    if mesh is not None:
+        state = sharding.replicate(state, mesh)
     start = int(state.step)
     end = train_config.steps if stop_after is None else min(train_config.steps, max(stop_after, start))
 
