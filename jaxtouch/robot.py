@@ -320,6 +320,26 @@ class Suggestion:
         }
 
 
+def reachable_vertices(spec: ObjectSpec) -> np.ndarray:
+    """Vertex ids a probe can touch by default: every vertex of a rope or cloth, the
+    boundary surface of a volume (a soft body's interior cannot be reached from outside)."""
+    if spec.grid_dim < 3:
+        return np.arange(spec.n_vertices)
+    from jaxtouch.mesh import surface_faces
+
+    return np.unique(surface_faces(spec))
+
+
+def reachable_mask(spec: ObjectSpec, reachable=None) -> np.ndarray:
+    """(N,) bool mask of `reachable` vertex ids (default `reachable_vertices(spec)`)."""
+    ids = reachable_vertices(spec) if reachable is None else np.asarray(reachable).reshape(-1)
+    if ids.size and (not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 or ids.max() >= spec.n_vertices):
+        raise TouchesError(f"reachable vertices must be integer ids in 0..{spec.n_vertices - 1}")
+    mask = np.zeros(spec.n_vertices, bool)
+    mask[ids.astype(np.int64)] = True
+    return mask
+
+
 REAL_TOUCH_POLICIES = ("learned", "variance", "gp", "random")
 """Registry policies usable on real touches; the oracle needs the ground truth."""
 
@@ -345,12 +365,13 @@ def make_policy(spec: ObjectSpec, policy: str, *, acquisition_path=None):
 
 
 def decision_fn(ensemble, spec: ObjectSpec) -> Callable:
-    """A pure `(params, policy, touches, key) -> (Belief, scores)`: belief, then policy scores.
+    """A pure `(params, policy, touches, key, reachable) -> (Belief, scores)`: belief, then
+    policy scores; `reachable` is an (N,) bool mask of the vertices a probe can touch.
 
     The ensemble parameters and the policy (a pytree whose leaves are its weights) are
     arguments rather than closed-over constants, so a jit of this compiles once per touch
-    capacity and keeps the weights out of the compiled program. Touched vertices score
-    -inf so they are never chosen again. The caller jits it once (one jit per top-level
+    capacity and keeps the weights out of the compiled program. Touched and unreachable
+    vertices score -inf so they are never chosen. The caller jits it once (one jit per top-level
     operation): `Decider` does, and so does the latency benchmark.
     """
     import jax.numpy as jnp
@@ -360,12 +381,12 @@ def decision_fn(ensemble, spec: ObjectSpec) -> Callable:
     grid = jnp.asarray(spec.grid_coords())
     n = spec.n_vertices
 
-    def decide(params, policy, touches, key):
+    def decide(params, policy, touches, key, reachable):
         belief_fn = functools.partial(ensemble.belief, params)
         belief = belief_fn(touches)
         ctx = PolicyContext(belief=belief, touches=touches, grid=grid, belief_fn=belief_fn)
         scores = policy.scores(ctx, key)
-        return belief, jnp.where(touches.touched(n), -jnp.inf, scores)
+        return belief, jnp.where(touches.touched(n) | ~reachable, -jnp.inf, scores)
 
     return decide
 
@@ -386,16 +407,21 @@ class Decider:
         self._params = estimator.params
         self._policy = make_policy(self.spec, policy, acquisition_path=acquisition_path)
         self._decide = jax.jit(decision_fn(estimator.ensemble, self.spec))
+        self._reachable = reachable_mask(self.spec)
 
-    def decide(self, touches, key):
-        """The raw compiled step on a padded `Touches`: (Belief, scores) as device arrays."""
-        return self._decide(self._params, self._policy, touches, key)
+    def decide(self, touches, key, mask=None):
+        """The raw compiled step on a padded `Touches` and an (N,) bool reachable `mask`
+        (default `reachable_vertices`): (Belief, scores) as device arrays."""
+        return self._decide(self._params, self._policy, touches, key, self._reachable if mask is None else mask)
 
-    def __call__(self, touches: TouchSet, key) -> Suggestion:
-        n = self.spec.n_vertices
-        if len(touches) >= n:
-            raise TouchesError(f"all {n} vertices of {self.spec.name} are touched; there is no next touch to suggest")
-        belief, scores = self.decide(touches.padded(n_vertices=n), key)
+    def __call__(self, touches: TouchSet, key, reachable=None) -> Suggestion:
+        """The Suggestion for `touches`; `reachable` vertex ids default to `reachable_vertices`."""
+        mask = self._reachable if reachable is None else reachable_mask(self.spec, reachable)
+        left = mask.copy()
+        left[touches.vertex_ids] = False
+        if not left.any():
+            raise TouchesError(f"all reachable vertices of {self.spec.name} are touched; there is no next touch to suggest")
+        belief, scores = self.decide(touches.padded(n_vertices=self.spec.n_vertices), key, mask)
         return _rank(self.spec, _to_numpy(belief), np.asarray(scores), self.policy)
 
 
@@ -446,7 +472,8 @@ def as_touch_set(spec: ObjectSpec, touches) -> TouchSet:
 
 
 def next_touch(
-    estimator, touches_or_belief, policy: str = "learned", *, key=None, touches=None, acquisition_path=None
+    estimator, touches_or_belief, policy: str = "learned", *, key=None, touches=None, acquisition_path=None,
+    reachable=None,
 ) -> Suggestion:
     """Choose the next vertex to touch.
 
@@ -460,6 +487,8 @@ def next_touch(
       touches: with a Belief, the touches it came from, to exclude touched vertices
         (policies other than 'variance' need them and reject a Belief alone).
       acquisition_path: checkpoint of the 'learned' policy (default: the shipped one).
+      reachable: vertex ids the probe can touch; default `reachable_vertices` (all of a
+        rope or cloth, the boundary of a soft body).
 
     Returns:
       A Suggestion: the vertex id, its score and grid index, the ranked candidates.
@@ -479,21 +508,21 @@ def next_touch(
         belief = _to_numpy(touches_or_belief)
         if np.shape(belief.variance) != (spec.n_vertices,):
             raise TouchesError(f"belief has {np.shape(belief.variance)} variances, {spec.name} has {spec.n_vertices} vertices")
-        touched = np.zeros(spec.n_vertices, bool)
+        excluded = ~reachable_mask(spec, reachable)
         if touches is not None:
-            touched[as_touch_set(spec, touches).vertex_ids] = True
-        if touched.all():
-            raise TouchesError(f"all {spec.n_vertices} vertices of {spec.name} are touched; there is no next touch to suggest")
-        scores = np.where(touched, -np.inf, np.asarray(belief.variance, np.float64))
+            excluded[as_touch_set(spec, touches).vertex_ids] = True
+        if excluded.all():
+            raise TouchesError(f"all reachable vertices of {spec.name} are touched; there is no next touch to suggest")
+        scores = np.where(excluded, -np.inf, np.asarray(belief.variance, np.float64))
         return _rank(spec, belief, scores, policy)
     ts = as_touch_set(spec, touches_or_belief)
     if key is None:
         key = jax.random.fold_in(jax.random.key(0), len(ts))
-    return _cached_decider(estimator, policy, acquisition_path)(ts, key)
+    return _cached_decider(estimator, policy, acquisition_path)(ts, key, reachable)
 
 
 __all__ = [
     "TouchSet", "Suggestion", "Decider", "touch_set", "read_touches", "write_touches", "index_to_vertex",
     "vertex_to_index", "next_touch", "decision_fn", "make_policy", "capacity_for", "REAL_TOUCH_POLICIES",
-    "as_touch_set",
+    "as_touch_set", "reachable_vertices", "reachable_mask",
 ]

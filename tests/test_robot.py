@@ -189,8 +189,21 @@ def test_any_k_from_zero_to_n(est, truth):
     all_but_one = np.delete(np.arange(400), 123)
     s = robot.next_touch(est, (all_but_one, truth[all_but_one]), "variance")
     assert s.vertex == 123 and s.candidates.tolist() == [123]
-    with pytest.raises(TouchesError, match="all 400 vertices"):
+    with pytest.raises(TouchesError, match="all reachable vertices"):
         robot.next_touch(est, (np.arange(400), truth), "variance")
+
+
+def test_reachable_vertices(est, truth):
+    s = robot.next_touch(est, ([5], truth[[5]]), "variance", reachable=[5, 6, 7, 300])
+    assert set(s.candidates.tolist()) == {6, 7, 300}
+    with pytest.raises(TouchesError, match="all reachable"):
+        robot.next_touch(est, ([5], truth[[5]]), "variance", reachable=[5])
+    with pytest.raises(TouchesError, match="integer ids"):
+        robot.next_touch(est, ([5], truth[[5]]), "variance", reachable=[400])
+    # A probe reaches a soft body's boundary only: 216 - 4^3 interior vertices.
+    surface = robot.reachable_vertices(SOFT)
+    assert surface.size == 216 - 64 and not np.isin(np.arange(216).reshape(6, 6, 6)[1:-1, 1:-1, 1:-1], surface).any()
+    assert robot.reachable_vertices(CLOTH).tolist() == list(range(400))
 
 
 def test_order_of_touches_does_not_matter(est, truth):

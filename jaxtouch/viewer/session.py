@@ -82,11 +82,11 @@ class ViewerSession:
 
         start = time.perf_counter()
         key = jax.random.fold_in(self._policy_key, self._step)
-        suggestion = None
-        if len(self._touches) < self.spec.n_vertices:
+        try:
             suggestion = self._decider(self._touches, key)
             belief = suggestion.belief
-        else:  # every vertex touched: nothing left to suggest, reconstruct only
+        except TouchesError:  # every reachable vertex touched: nothing to suggest, reconstruct only
+            suggestion = None
             b, _ = self._decider.decide(self._touches.padded(n_vertices=self.spec.n_vertices), key)
             belief = jax.tree_util.tree_map(np.asarray, b)
         seconds = time.perf_counter() - start
