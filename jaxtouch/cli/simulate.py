@@ -3,6 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import sys
+
+
+def _slots(text: str) -> tuple[int, int]:
+    try:
+        a, b = text.split(":")
+        return int(a), int(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP (e.g. 0:250), got {text!r}") from None
 
 
 def register(subparsers) -> None:
@@ -10,15 +19,21 @@ def register(subparsers) -> None:
         "simulate",
         help="simulate settled rope/cloth/softbody configurations into a dataset .npz",
         description="Simulate n settled configurations (MuJoCo flex) and write a dataset file. "
-        "Deterministic for a given seed and backend.",
+        "Deterministic for a given seed and backend. With --slots A:B only configurations A..B-1 "
+        "of the n are simulated (the same ones a full run makes); join pieces with "
+        "`jaxtouch merge-datasets`.",
     )
     p.add_argument("--object", required=True, choices=("rope", "cloth", "softbody"))
-    p.add_argument("--n", type=int, required=True, help="number of configurations")
+    p.add_argument("--n", type=int, required=True, help="number of configurations of the dataset")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="auto", choices=("auto", "mjx", "c"),
                    help="c: C MuJoCo on threads; mjx: MJX impl=warp; auto: mjx on a GPU, else c")
+    p.add_argument("--slots", type=_slots, default=None, metavar="START:STOP",
+                   help="simulate only configurations START..STOP-1 of the n (a piece of the dataset)")
     p.add_argument("--workers", type=int, default=None, help="C backend threads (default: all cores)")
-    p.add_argument("--batch-size", type=int, default=256, help="MJX worlds per compiled batch")
+    p.add_argument("--batch-worlds", "--batch-size", dest="batch_worlds", type=int, default=1024,
+                   help="MJX worlds per compiled batch (default 1024; smaller batches are rounded "
+                   "up to a power of two and filled with spare attempts)")
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--out", required=True, help="output .npz path")
     p.set_defaults(func=run)
@@ -34,17 +49,16 @@ def run(args: argparse.Namespace) -> int:
         raise SimulationError(f"--test-fraction must be in [0, 1), got {args.test_fraction}")
     if args.workers is not None and args.workers < 1:
         raise SimulationError(f"--workers must be at least 1, got {args.workers}")
+    lo, hi = args.slots if args.slots is not None else (0, args.n)
     report = SimReport()
-    with tqdm(total=args.n, desc=f"simulate {args.object}", unit="world") as bar:
-        def progress(k):
-            bar.update(k)
+    with tqdm(total=max(hi - lo, 0), desc=f"simulate {args.object}", unit="world", file=sys.stderr) as bar:
         dataset = simulate(
-            args.object, args.n, args.seed, args.backend, workers=args.workers,
-            batch_size=args.batch_size, test_fraction=args.test_fraction, progress=progress,
-            report=report,
+            args.object, args.n, args.seed, args.backend, slots=args.slots, workers=args.workers,
+            batch_size=args.batch_worlds, test_fraction=args.test_fraction, progress=bar.update,
+            report=report, log=lambda line: tqdm.write(line, file=sys.stderr),
         )
     path = save_dataset(dataset, args.out)
-    print(f"wrote {path}: {len(dataset)} {args.object} configurations ({dataset.backend} backend), "
-          f"{report.n_rejected} rejected and replaced {dict(report.reasons)}, "
+    print(f"wrote {path}: {len(dataset)} {args.object} configurations {lo}:{hi} of {args.n} "
+          f"({dataset.backend} backend), {report.n_rejected} rejected and replaced {dict(report.reasons)}, "
           f"severity {dataset.severity.min():.3f}..{dataset.severity.max():.3f}")
     return 0

@@ -79,32 +79,53 @@ class SimReport:
     """Mean control chunks simulated per accepted world."""
 
 
+def _plan_attempts(pending: np.ndarray, attempts: np.ndarray, capacity: int):
+    """(slot, attempt) pairs filling `capacity` worlds: each pending slot's next attempt, then
+    its following attempts round-robin.
+
+    Taking, per slot, the lowest successful attempt gives exactly the result of trying the
+    attempts one at a time, so filling a padded MJX batch with spare attempts changes nothing
+    but the number of rounds.
+    """
+    k = np.arange(max(capacity, pending.size))
+    slots = pending[k % pending.size]
+    return slots, attempts[slots] + k // pending.size
+
+
 def simulate(
     object_name: str,
     n: int,
     seed: int = 0,
     backend: str = "auto",
     *,
+    slots: tuple[int, int] | None = None,
     workers: int | None = None,
     batch_size: int = 256,
     test_fraction: float = 0.2,
     config: SimConfig | None = None,
     progress=None,
     report: SimReport | None = None,
+    log=None,
 ) -> Dataset:
-    """Simulate n settled configurations of an object.
+    """Simulate n settled configurations of an object (or the slots [a, b) of them).
+
+    Configuration slot i is the first settled world among the attempts
+    fold_in(fold_in(seed, i), 0), fold_in(..., 1), ...; so a dataset generated in pieces
+    (`slots`) and merged (`jaxtouch.sim.merge_datasets`) equals the one-run dataset.
 
     Args:
       object_name: 'rope', 'cloth' or 'softbody'.
-      n: number of configurations.
+      n: number of configurations of the whole dataset (it fixes the train/test split).
       seed: the dataset seed; the result is deterministic for (seed, backend).
       backend: 'c' (C MuJoCo, threads), 'mjx' (MJX with impl='warp'), or 'auto'.
+      slots: optional (a, b): simulate only configurations a..b-1 of the n.
       workers: C backend threads (default: all CPU cores).
       batch_size: MJX worlds per compiled batch.
       test_fraction: share of configurations labelled 'test'.
       config: simulation parameters (default: the object's preset).
       progress: optional callable(k) told each time k worlds finish (accepted or not).
       report: optional SimReport filled with rejection counts.
+      log: optional callable(str) for per-batch progress lines of the MJX backend.
 
     Returns:
       The dataset; its `n_rejected` counts replaced worlds.
@@ -113,60 +134,80 @@ def simulate(
     cfg = config or get_sim_config(object_name)
     if n < 1:
         raise SimulationError(f"--n must be at least 1, got {n}")
+    lo, hi = slots if slots is not None else (0, n)
+    if not 0 <= lo < hi <= n:
+        raise SimulationError(f"slots {lo}:{hi} must satisfy 0 <= start < stop <= n = {n}")
+    if batch_size < 1:
+        raise SimulationError(f"--batch-worlds must be at least 1, got {batch_size}")
     backend = resolve_backend(backend)
     scene = build_scene(cfg)
     rest = scene.rest_positions
     workers = workers or os.cpu_count() or 1
     report = report if report is not None else SimReport()
 
-    positions = np.zeros((n, spec.n_vertices, 3), np.float64)
-    obstacle_type = np.zeros(n, np.int64)
-    obstacle_params = np.zeros((n, 6), np.float64)
-    attempts = np.zeros(n, np.int64)
-    pending = np.arange(n)
-    chunks_used = np.zeros(n, np.int64)
+    m = hi - lo
+    positions = np.zeros((m, spec.n_vertices, 3), np.float64)
+    obstacle_type = np.zeros(m, np.int64)
+    obstacle_params = np.zeros((m, 6), np.float64)
+    attempts = np.zeros(m, np.int64)
+    pending = np.arange(m)
+    chunks_used = np.zeros(m, np.int64)
     if backend == "mjx":
-        from jaxtouch.sim.backend_mjx import MjxRunner
+        from jaxtouch.sim.backend_mjx import MjxRunner, bucket_size
 
-        runner = MjxRunner(scene, batch_size)
+        runner = MjxRunner(scene, batch_size, log=log)
     while pending.size:
         if int(attempts[pending].max()) >= cfg.max_attempts:
             raise SimulationError(
                 f"{object_name}: a configuration failed {cfg.max_attempts} times in a row "
                 f"({dict(report.reasons)}); the simulation parameters are unstable")
-        params = sample_worlds(cfg, rest, seed, pending, attempts[pending])
+        if backend == "mjx":
+            full, rest_n = divmod(pending.size, batch_size)
+            capacity = full * batch_size + (bucket_size(rest_n, batch_size) if rest_n else 0)
+        else:
+            capacity = pending.size
+        run_slots, run_attempts = _plan_attempts(pending, attempts, capacity)
+        params = sample_worlds(cfg, rest, seed, lo + run_slots, run_attempts)
         if backend == "c":
             from jaxtouch.sim.backend_c import simulate_c
 
             x, codes, chunks = simulate_c(scene, params, workers=workers, progress=progress)
         else:
             x, codes, chunks = runner.run(params, progress=progress)
-        ok = codes == status.OK
-        done = pending[ok]
-        positions[done] = x[ok]
-        obstacle_type[done] = params.obstacle_type[ok]
-        obstacle_params[done] = np.concatenate([params.obstacle_pos, params.obstacle_size], axis=-1)[ok]
-        chunks_used[done] = chunks[ok]
-        for code in codes[~ok]:
-            report.reasons[status.NAMES[int(code)]] += 1
-        report.n_rejected += int(np.sum(~ok))
-        attempts[pending[~ok]] += 1
-        pending = pending[~ok]
+        still = []
+        for s in pending:
+            tried = np.flatnonzero(run_slots == s)             # in increasing attempt order
+            ok = tried[codes[tried] == status.OK]
+            failed = tried[: np.searchsorted(tried, ok[0])] if ok.size else tried
+            for code in codes[failed]:
+                report.reasons[status.NAMES[int(code)]] += 1
+            report.n_rejected += int(failed.size)
+            attempts[s] += failed.size
+            if ok.size:
+                w = ok[0]
+                positions[s] = x[w]
+                obstacle_type[s] = params.obstacle_type[w]
+                obstacle_params[s] = np.concatenate([params.obstacle_pos[w], params.obstacle_size[w]])
+                chunks_used[s] = chunks[w]
+            else:
+                still.append(s)
+        pending = np.asarray(still, np.int64)
     report.mean_chunks = float(chunks_used.mean())
 
-    from jaxtouch.sim.severity import severity_batch
+    from jaxtouch.sim.severity import severity_batch, severity_name
 
     occluded, area = severity_batch(positions, rest, cfg)
     sim_params = cfg.to_dict()
     sim_params.update(backend=backend, rejected_by_reason=dict(report.reasons),
-                      mean_settle_time=report.mean_chunks * cfg.chunk_time)
+                      mean_settle_time=report.mean_chunks * cfg.chunk_time, n_total=n, slots=[lo, hi],
+                      test_fraction=test_fraction, severity=severity_name(cfg))
     return Dataset(
         object=object_name,
         positions=positions.astype(np.float32),
         rest_positions=rest.astype(np.float32),
         severity=np.asarray(occluded, np.float32),
         area_ratio=np.asarray(area, np.float32),
-        split=split_labels(n, test_fraction, seed),
+        split=split_labels(n, test_fraction, seed)[lo:hi],
         obstacle_type=obstacle_type,
         obstacle_names=OBSTACLE_NAMES,
         obstacle_params=obstacle_params.astype(np.float32),

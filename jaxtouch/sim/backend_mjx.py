@@ -1,0 +1,288 @@
+"""MJX-warp backend: a batch of worlds in one compiled, vmapped `lax.scan` over control chunks.
+
+The GPU fast path. It consumes exactly what the C backend consumes (`WorldParams` from
+`randomize.sample_world`, the grab of `forces.py`) and applies the same per-chunk rules, so a
+world's outcome code, settle chunk and settled positions mean the same on both backends:
+
+- at the start of each crumple chunk the grab blends the vertex velocities (`grab_velocity`
+  with `xp=jax.numpy`), then `chunk_steps` physics steps run;
+- after the chunk: non-finite state -> UNSTABLE; a buffer overflow bit -> OVERFLOW; a vertex
+  out of bounds -> ESCAPED; after the crumple phase, max vertex speed under `settle_speed` for
+  `settle_chunks` chunks in a row -> OK; still running at `max_chunks` -> UNSETTLED.
+
+Per-world randomization: the obstacle's mocap position is Data (batched naturally); its size
+(`geom_size`, with `geom_rbound` and `geom_aabb`, which the broadphase reads) goes through a
+batched Model with an in_axes tree (the mujoco_playground domain-randomization pattern).
+
+A finished world (settled or failed) keeps its recorded positions and code; its state is
+pinned at the finishing configuration with zero velocity so it cannot blow up or flood the
+shared contact buffer while the rest of the batch runs. The host runs the compiled scan in
+segments of `segment_chunks` chunks so it can report progress and stop as soon as every world
+of the batch is finished; the segment function is compiled once per batch size.
+
+MJX-warp allocates contacts for all worlds in one buffer (`naconmax` is a total), so the
+buffer is `batch * cfg.naconmax`; `njmax` is per world. MuJoCo Warp ORs overflow bits into a
+per-world `overflow` mask and drops contacts silently, so every set buffer bit rejects the world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtouch.sim import status
+from jaxtouch.sim.forces import grab_velocity
+from jaxtouch.sim.scenes import Scene, obstacle_fields
+
+RUNNING = -1
+"""Outcome code of a world that has not finished yet (inside the scan only)."""
+
+_BUFFER_OVERFLOW_BITS = (
+    (1 << 0)      # NEFC: constraint rows > njmax
+    | (1 << 1)    # NJMAX_NNZ
+    | (1 << 2)    # BROADPHASE: collision pairs > naconmax
+    | (1 << 3)    # NARROWPHASE: contacts > naconmax
+    | (1 << 4)    # CCD
+    | (1 << 7)    # NVMAX (islands)
+    | (1 << 8)    # EPA_HORIZON
+)
+"""MuJoCo Warp `OverflowType` bits that mean dropped contacts or constraints. The solver's
+iteration-limit bits (ITERATIONS, LS_ITERATIONS) are not buffer overflows and are ignored,
+as C MuJoCo ignores an unconverged solver."""
+
+
+def bucket_size(n: int, batch_size: int) -> int:
+    """Worlds per compiled batch for n pending worlds: the next power of two, capped.
+
+    Few distinct sizes means few compilations; the padding is filled with further attempts
+    of pending slots by the caller, so it is useful work, not waste.
+    """
+    if n >= batch_size:
+        return batch_size
+    return min(batch_size, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class BatchState:
+    """Carry of the chunk scan, batched over worlds on axis 0."""
+
+    data: object
+    """The MJX-warp Data of every world."""
+    positions: jax.Array
+    """(B, N, 3) vertex positions recorded when the world finished (else the latest)."""
+    qpos_final: jax.Array
+    """(B, 3N) qpos the world is pinned at once finished."""
+    code: jax.Array
+    """(B,) outcome code, RUNNING until the world finishes."""
+    chunks: jax.Array
+    """(B,) control chunks simulated up to finishing."""
+    quiet: jax.Array
+    """(B,) consecutive slow chunks so far."""
+
+
+def _obstacle_model_fields(scene: Scene, params):
+    """Per-world obstacle geom fields of the whole model (geom_size, geom_rbound, geom_aabb)."""
+    _, size, rbound, aabb = obstacle_fields(params.obstacle_type, params.obstacle_pos, params.obstacle_size, xp=jnp)
+    return size, rbound, aabb.reshape(3, 2, 3)     # MJX-warp stores aabb as (centre, half size)
+
+
+class MjxRunner:
+    """Simulates batches of worlds with MJX (impl='warp'); `run` matches `backend_c.simulate_c`.
+
+    Args:
+      scene: the compiled scene.
+      batch_size: the most worlds per compiled batch.
+      segment_chunks: control chunks per compiled call between host progress checks.
+      log: optional callable(str) for one line per batch and segment (e.g. print).
+    """
+
+    def __init__(self, scene: Scene, batch_size: int = 256, segment_chunks: int = 25, log=None):
+        import warp
+
+        warp.config.quiet = True     # no init banner on stdout (the CLI's stdout is its summary)
+        from mujoco import mjx
+
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+        self.scene = scene
+        self.cfg = scene.config
+        self.batch_size = batch_size
+        self.segment_chunks = segment_chunks
+        self.log = log
+        self._mjx = mjx
+        self._mj_model = scene.model()
+        mx = mjx.put_model(self._mj_model, impl="warp")
+        # Overflows are read from the per-world mask and rejected; the kernels' printf for
+        # every step of an overflowing world would only flood the log.
+        self.model = mx.replace(opt=mx.opt.replace(_impl=dataclasses.replace(mx.opt._impl, warn_overflow=0)))
+        self._templates: dict[int, object] = {}
+        geoms = np.asarray(scene.obstacle_geoms)
+        self._geoms = geoms
+        self._init = jax.jit(self._init_batch)
+        self._advance = jax.jit(self._advance_segment, static_argnames=("length",), donate_argnums=(1,))
+
+    # ---- compiled pieces -------------------------------------------------------------
+
+    def _batched_model(self, params):
+        """The model with per-world obstacle geom fields, and its vmap in_axes tree."""
+        size, rbound, aabb = jax.vmap(functools.partial(_obstacle_model_fields, self.scene))(params)
+        g = self._geoms
+        mx = self.model
+        batched = mx.replace(
+            geom_size=jnp.broadcast_to(mx.geom_size, size.shape[:1] + mx.geom_size.shape).at[:, g].set(size),
+            geom_rbound=jnp.broadcast_to(mx.geom_rbound, rbound.shape[:1] + mx.geom_rbound.shape).at[:, g].set(rbound),
+            geom_aabb=jnp.broadcast_to(mx.geom_aabb, aabb.shape[:1] + mx.geom_aabb.shape).at[:, g].set(aabb),
+        )
+        in_axes = jax.tree_util.tree_map(lambda _: None, mx)
+        in_axes = in_axes.replace(geom_size=0, geom_rbound=0, geom_aabb=0)
+        return batched, in_axes
+
+    def _init_batch(self, template, params) -> BatchState:
+        mjx = self._mjx
+        model, in_axes = self._batched_model(params)
+
+        def one(m, p):
+            mocap, _, _, _ = obstacle_fields(p.obstacle_type, p.obstacle_pos, p.obstacle_size, xp=jnp)
+            d = template.replace(qpos=p.qpos0.astype(jnp.float32), mocap_pos=mocap.astype(jnp.float32))
+            return mjx.forward(m, d)
+
+        data = jax.vmap(one, in_axes=(in_axes, 0))(model, params)
+        b = params.qpos0.shape[0]
+        return BatchState(
+            data=data,
+            positions=data._impl.flexvert_xpos,
+            qpos_final=data.qpos,
+            code=jnp.full((b,), RUNNING, jnp.int32),
+            chunks=jnp.zeros((b,), jnp.int32),
+            quiet=jnp.zeros((b,), jnp.int32),
+        )
+
+    def _chunk(self, model, state: BatchState, params, chunk, in_axes) -> BatchState:
+        """One control chunk of every world: grab, chunk_steps physics steps, checks."""
+        cfg, mjx = self.cfg, self._mjx
+        t = chunk.astype(jnp.float32) * cfg.chunk_time
+        running = state.code == RUNNING
+        d = state.data
+
+        def prepare(p, qpos, qvel, qpos_final, run):
+            grabbed = jnp.where(chunk < cfg.crumple_chunks, grab_velocity(p, t, qvel, xp=jnp), qvel)
+            return jnp.where(run, qpos, qpos_final), jnp.where(run, grabbed, 0.0)
+
+        qpos, qvel = jax.vmap(prepare)(params, d.qpos, d.qvel, state.qpos_final, running)
+        d = d.replace(qpos=qpos, qvel=qvel)
+        step = jax.vmap(mjx.step, in_axes=(in_axes, 0))
+        d = jax.lax.fori_loop(0, cfg.chunk_steps, lambda _, dd: step(model, dd), d)
+
+        x = d._impl.flexvert_xpos
+        finite = (jnp.all(jnp.isfinite(d.qpos), axis=-1) & jnp.all(jnp.isfinite(d.qvel), axis=-1)
+                  & jnp.all(jnp.isfinite(x), axis=(-2, -1)))
+        overflow = (d._impl.overflow & _BUFFER_OVERFLOW_BITS) != 0
+        bound = cfg.scene_bound
+        escaped = (jnp.any(jnp.abs(x[..., :2]) > bound, axis=(-2, -1)) | jnp.any(x[..., 2] < -0.05, axis=-1)
+                   | jnp.any(x[..., 2] > bound, axis=-1))
+        speed = jnp.sqrt(jnp.max(jnp.sum(d.qvel.reshape(d.qvel.shape[0], -1, 3) ** 2, axis=-1), axis=-1))
+        counting = chunk + 1 >= cfg.crumple_chunks
+        quiet = jnp.where(counting, jnp.where(speed < cfg.settle_speed, state.quiet + 1, 0), state.quiet)
+        settled = counting & (quiet >= cfg.settle_chunks)
+        # The same order of checks as backend_c.run_world: the first failing check names the outcome.
+        code = jnp.select(
+            [~finite, overflow, escaped, settled],
+            [status.UNSTABLE, status.OVERFLOW, status.ESCAPED, status.OK],
+            RUNNING,
+        ).astype(jnp.int32)
+        code = jnp.where(running, code, state.code)
+        finishing = running & (code != RUNNING)
+        return BatchState(
+            data=d,
+            positions=jnp.where(running[:, None, None], x, state.positions),
+            qpos_final=jnp.where(finishing[:, None], d.qpos, state.qpos_final),
+            code=code,
+            chunks=jnp.where(running, chunk + 1, state.chunks),
+            quiet=jnp.where(running, quiet, state.quiet),
+        )
+
+    def _advance_segment(self, params, state: BatchState, chunk0, length: int) -> BatchState:
+        model, in_axes = self._batched_model(params)
+
+        def body(s, c):
+            return self._chunk(model, s, params, c, in_axes), None
+
+        state, _ = jax.lax.scan(body, state, chunk0 + jnp.arange(length, dtype=jnp.int32))
+        return state
+
+    # ---- host loop -------------------------------------------------------------------
+
+    def _template(self, batch: int):
+        """A single-world Data whose contact buffer holds `batch` worlds' contacts."""
+        if batch not in self._templates:
+            self._templates[batch] = self._mjx.make_data(
+                self._mj_model, impl="warp", naconmax=batch * self.cfg.naconmax, njmax=self.cfg.njmax)
+        return self._templates[batch]
+
+    def run_batch(self, params, progress=None, label: str = ""):
+        """Simulate exactly one batch (the leading size of params) to the end.
+
+        Returns:
+          (positions (B, N, 3) float64, status codes (B,), chunks simulated (B,)).
+        """
+        cfg = self.cfg
+        b = int(params.qpos0.shape[0])
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+        params = params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
+            "qpos0", "obstacle_pos", "obstacle_size", "weights", "t0", "duration", "displacement", "lift", "press")})
+        state = self._init(self._template(b), params)
+        done_before = 0
+        chunk0 = 0
+        while chunk0 < cfg.max_chunks:
+            length = min(self.segment_chunks, cfg.max_chunks - chunk0)
+            state = self._advance(params, state, jnp.int32(chunk0), length=length)
+            chunk0 += length
+            codes = np.asarray(state.code)
+            done = int(np.sum(codes != RUNNING))
+            if progress is not None and done > done_before:
+                progress(done - done_before)
+            done_before = done
+            if self.log is not None:
+                ok = int(np.sum(codes == status.OK))
+                self.log(f"{label}t={chunk0 * cfg.chunk_time:.2f}s: {done}/{b} finished ({ok} settled)")
+            if done == b:
+                break
+        codes = np.asarray(state.code).astype(np.int64)
+        if progress is not None and done_before < b:
+            progress(b - done_before)
+        codes[codes == RUNNING] = status.UNSETTLED
+        chunks = np.asarray(state.chunks).astype(np.int64)
+        chunks[codes == status.UNSETTLED] = cfg.max_chunks
+        return np.asarray(state.positions, np.float64), codes, chunks
+
+    def run(self, params, progress=None):
+        """Simulate a batch of worlds of any size, in compiled batches of bucketed size.
+
+        Args:
+          params: batched WorldParams (leading axis = world).
+          progress: optional callable(k) told each time k worlds finish.
+
+        Returns:
+          (positions (n, N, 3) float64, status codes (n,), chunks simulated (n,)).
+        """
+        n = int(params.qpos0.shape[0])
+        out = []
+        n_batches = max(1, math.ceil(n / self.batch_size))
+        for i in range(n_batches):
+            lo, hi = i * self.batch_size, min(n, (i + 1) * self.batch_size)
+            size = bucket_size(hi - lo, self.batch_size)
+            # Pad with copies of the batch's first world; their results are dropped.
+            index = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
+            part = jax.tree_util.tree_map(lambda a: a[index], params)
+            label = f"batch {i + 1}/{n_batches} ({hi - lo} worlds in {size}) "
+            x, codes, chunks = self.run_batch(part, progress=None, label=label)
+            if progress is not None:
+                progress(hi - lo)
+            out.append((x[: hi - lo], codes[: hi - lo], chunks[: hi - lo]))
+        return tuple(np.concatenate([o[k] for o in out]) for k in range(3))

@@ -1,0 +1,92 @@
+"""MJX-warp backend against C MuJoCo (tiny batches on CPU; one compile per object fixture).
+
+MJX-warp compiles its Warp kernels on first use (~40 s on an idle CPU, cached in
+~/.cache/warp), so each object's runner is built once per module and shared by its tests.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from jaxtouch.sim import backend_c, build_scene, get_sim_config, sample_worlds, simulate, status
+from jaxtouch.sim.backend_mjx import MjxRunner, bucket_size
+
+pytest.importorskip("warp")
+
+ROPE_TOL = 1e-5
+"""Rope vertex positions, MJX-warp (float32) vs C (float64) after 200 steps with grabs and
+floor/obstacle contact, metres (measured 8.7e-7 on CPU; the positions are stored as float32)."""
+CLOTH_TOL = 1e-4
+"""Self-colliding cloth after 20 steps, metres (measured 1.9e-7); contact is chaotic, so only a
+short horizon is compared to a tight tolerance."""
+
+WORLDS = 2
+
+
+def _setup(name, **changes):
+    cfg = get_sim_config(name).replace(**changes)
+    scene = build_scene(cfg)
+    params = sample_worlds(cfg, scene.rest_positions, seed=3, slots=np.arange(WORLDS), attempts=np.zeros(WORLDS, int))
+    return scene, params, MjxRunner(scene, batch_size=WORLDS, segment_chunks=5)
+
+
+@pytest.fixture(scope="module")
+def cloth():
+    return _setup("cloth", crumple_time=0.04, max_time=0.04)
+
+
+@pytest.mark.timeout(600)
+def test_mjx_matches_c_cloth_from_identical_worlds(cloth):
+    scene, params, runner = cloth
+    x, codes, chunks = runner.run_batch(params)
+    xc, codes_c, chunks_c = backend_c.simulate_c(scene, params)
+    assert np.all(np.isfinite(x))
+    np.testing.assert_array_equal(codes, codes_c)
+    np.testing.assert_array_equal(chunks, chunks_c)
+    np.testing.assert_allclose(x, xc, atol=CLOTH_TOL, rtol=0)
+    start = scene.rest_positions + params.qpos0.reshape(WORLDS, -1, 3)
+    assert np.max(np.linalg.norm(x - start, axis=-1)) > 0.001      # it fell: not a still state
+
+
+@pytest.mark.timeout(600)
+def test_mjx_overflow_bit_rejects_world(cloth):
+    from mujoco import mjx
+
+    scene, params, runner = cloth
+    # Every cloth vertex starts on the floor, so the first step needs ~400 contacts per world;
+    # a buffer of 2 contacts for the batch overflows and must reject both worlds.
+    qpos = params.qpos0.reshape(WORLDS, -1, 3).copy()
+    x0 = scene.rest_positions[None] + qpos
+    qpos[..., 2] += 0.5 * scene.config.radius - x0[..., 2]
+    on_floor = params.replace(qpos0=qpos.reshape(WORLDS, -1))
+    runner._templates[WORLDS] = mjx.make_data(scene.model(), impl="warp", naconmax=2, njmax=scene.config.njmax)
+    try:
+        _, codes, chunks = runner.run_batch(on_floor)
+    finally:
+        del runner._templates[WORLDS]
+    np.testing.assert_array_equal(codes, status.OVERFLOW)
+    np.testing.assert_array_equal(chunks, 1)                          # caught after the first chunk
+
+
+@pytest.mark.timeout(600)
+def test_simulate_mjx_equals_c_rope_dataset():
+    # The whole pipeline on both backends from the same seed: 25 chunks of 8 steps (falls,
+    # throws, floor and obstacle contact); a huge settle speed accepts each world right after
+    # the crumple phase so both stop at the same chunk.
+    cfg = get_sim_config("rope").replace(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
+    lines = []
+    ds_mjx = simulate("rope", WORLDS, seed=4, backend="mjx", config=cfg, batch_size=WORLDS, log=lines.append)
+    ds_c = simulate("rope", WORLDS, seed=4, backend="c", config=cfg, workers=1)
+    assert ds_mjx.backend == "mjx" and ds_mjx.n_rejected == ds_c.n_rejected == 0
+    np.testing.assert_allclose(ds_mjx.positions, ds_c.positions, atol=ROPE_TOL, rtol=0)
+    np.testing.assert_allclose(ds_mjx.severity, ds_c.severity, atol=1e-3)
+    np.testing.assert_array_equal(ds_mjx.split, ds_c.split)
+    assert any("finished" in line for line in lines)                 # per-batch progress lines
+    assert np.max(np.abs(ds_c.positions - ds_c.positions.mean(axis=1, keepdims=True))) > 0.1   # a real rope
+
+
+def test_bucket_sizes():
+    assert [bucket_size(n, 1024) for n in (1, 2, 3, 5, 1000, 1024, 4000)] == [1, 2, 4, 8, 1024, 1024, 1024]
+    assert bucket_size(300, 256) == 256
