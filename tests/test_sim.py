@@ -150,3 +150,64 @@ def test_cli_simulate_and_bad_file(tmp_path, capsys):
     bad.write_bytes(out.read_bytes()[:200])
     with pytest.raises(DatasetError, match="not a readable"):
         data.load(bad)
+
+
+CURL_TOL = 0.03
+"""Total turning of a discretized U (39 segments) vs the exact half turn; the polygon's
+turning equals the curve's up to the two end segments' half-steps."""
+
+
+def test_rope_curl_straight_u_and_loop():
+    from jaxtouch.sim.severity import rope_curl
+
+    s = np.linspace(0.0, 1.0, 40)
+    straight = np.stack([s, 0 * s, 0 * s], -1)
+    u = np.stack([np.cos(np.pi * s), np.sin(np.pi * s), 0 * s], -1)            # a half circle
+    loop = np.stack([np.cos(2 * np.pi * s), np.sin(2 * np.pi * s), 0.01 * s], -1)
+    assert float(rope_curl(jnp.asarray(straight))) == pytest.approx(0.0, abs=1e-3)
+    assert float(rope_curl(jnp.asarray(u))) == pytest.approx(1.0 - 1.0 / 39, abs=CURL_TOL)
+    assert float(rope_curl(jnp.asarray(loop))) == pytest.approx(2.0 - 2.0 / 39, abs=CURL_TOL)
+
+
+def test_pieces_merge_into_the_one_run_dataset(tmp_path, capsys):
+    from jaxtouch.sim.merge import merge_datasets
+
+    whole = simulate("rope", 3, seed=11, backend="c", workers=1)
+    paths = []
+    for a, b in ((1, 3), (0, 1)):                       # out of order on purpose
+        out = tmp_path / f"piece{a}.npz"
+        assert main(["simulate", "--object", "rope", "--n", "3", "--seed", "11", "--backend", "c",
+                     "--workers", "1", "--slots", f"{a}:{b}", "--out", str(out)]) == 0
+        paths.append(out)
+    merged_path = tmp_path / "merged.npz"
+    assert main(["merge-datasets", *map(str, paths), "--out", str(merged_path)]) == 0
+    merged = data.load(merged_path)
+    for key in ("positions", "severity", "area_ratio", "split", "obstacle_type", "obstacle_params"):
+        np.testing.assert_array_equal(getattr(merged, key), getattr(whole, key), err_msg=key)
+    assert merged.n_rejected == whole.n_rejected and merged.sim_params["slots"] == [0, 3]
+    pieces = [data.load(p) for p in paths]
+    with pytest.raises(DatasetError, match="gap at 0"):
+        merge_datasets(pieces[:1])
+    with pytest.raises(DatasetError, match="overlap"):
+        merge_datasets([pieces[0], pieces[1], pieces[1]])
+    capsys.readouterr()
+    assert main(["merge-datasets", str(paths[0]), "--out", str(tmp_path / "x.npz")]) == 2
+    assert "jaxtouch: error: slots have a gap at 0" in capsys.readouterr().err
+    assert main(["simulate", "--object", "rope", "--n", "3", "--slots", "2:5", "--backend", "c",
+                 "--out", str(tmp_path / "y.npz")]) == 2
+    assert "slots 2:5 must satisfy" in capsys.readouterr().err
+
+
+def test_show_dataset_png(tmp_path, capsys):
+    import matplotlib.image
+
+    ds = data.synthetic("cloth", 6, seed=0)
+    path = tmp_path / "ds.npz"
+    data.save_dataset(ds, path)
+    out = tmp_path / "cloth.png"
+    assert main(["show-dataset", "--data", str(path), "--out", str(out), "--n", "4"]) == 0
+    img = matplotlib.image.imread(out)
+    assert img.shape[0] > 200 and img.shape[1] > 600          # 4 panels in one row
+    assert img[..., :3].std() > 0.05                          # something was drawn
+    assert main(["show-dataset", "--data", str(path), "--out", str(tmp_path / "x.jpg")]) == 2
+    assert "must be a .png" in capsys.readouterr().err

@@ -6,8 +6,15 @@
   experiment splits the test set into thirds on it.
 - `area_ratio`: the projected (top-view) area over the rest mesh's projected area; folds and
   crumples shrink it below 1.
+- `rope_curl`: the rope's total turning angle along its length, in half turns (radians / pi):
+  0 for a straight rope, 1 for a U, 2 for a full loop. The settled ropes do not cross over
+  themselves (the 1D flex has no self-collision, and a crossing rests at one height), so their
+  occluded fraction is 0 everywhere and cannot split a test set; the curl is the rope's
+  severity instead: the more it curls, the less a few touches say about the rest.
 
-Both are pure jax functions of one configuration; vmap them over a batch.
+`severity_batch` returns (severity, area ratio), where severity is the occluded fraction for
+cloth and soft body and the curl for the rope. All are pure functions of the positions, so a
+dataset can be re-scored (`rescore`).
 """
 
 from __future__ import annotations
@@ -92,9 +99,28 @@ def _samples(x, triangles):
     return jnp.concatenate([x, pts])
 
 
+def rope_curl(x):
+    """Total turning angle of a polyline (N, 3), in half turns: sum of the angles between
+    consecutive segments, divided by pi."""
+    seg = x[1:] - x[:-1]
+    unit = seg / jnp.maximum(jnp.linalg.norm(seg, axis=-1, keepdims=True), 1e-12)
+    cos = jnp.clip(jnp.sum(unit[1:] * unit[:-1], axis=-1), -1.0, 1.0)
+    return jnp.sum(jnp.arccos(cos)) / np.pi
+
+
+def occluded_fraction(x, cfg: SimConfig):
+    """Fraction of vertices with another part of the object above them (see module docstring)."""
+    gap = 2.0 * cfg.radius
+    if cfg.dim == 1:
+        hidden = _segment_occlusion(x, cfg.radius, gap)
+    else:
+        hidden = _triangle_occlusion(x, jnp.asarray(surface_triangles(cfg.count)), gap)
+    return jnp.mean(hidden.astype(jnp.float32))
+
+
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def severity_batch(positions, rest, cfg: SimConfig):
-    """Occluded fraction and area ratio of a batch of configurations (one compiled call).
+    """Severity and area ratio of a batch of configurations (one compiled call).
 
     Args:
       positions: (B, N, 3) configurations.
@@ -102,19 +128,43 @@ def severity_batch(positions, rest, cfg: SimConfig):
       cfg: the object's simulation config (gives the grid, radius and spacing).
 
     Returns:
-      (occluded fraction (B,), area ratio (B,)), float32.
+      (severity (B,), area ratio (B,)), float32; severity is the occluded fraction for cloth
+      and soft body and `rope_curl` for the rope.
     """
     triangles = jnp.asarray(surface_triangles(cfg.count))
-    gap = 2.0 * cfg.radius
     pixel = cfg.spacing / 2.0 if cfg.dim > 1 else cfg.radius
 
     def one(x):
-        if cfg.dim == 1:
-            hidden = _segment_occlusion(x, cfg.radius, gap)
-        else:
-            hidden = _triangle_occlusion(x, triangles, gap)
-        return jnp.mean(hidden.astype(jnp.float32)), _occupied_pixels(_samples(x, triangles), pixel)
+        severity = rope_curl(x) if cfg.dim == 1 else occluded_fraction(x, cfg)
+        return severity.astype(jnp.float32), _occupied_pixels(_samples(x, triangles), pixel)
 
     occluded, area = jax.lax.map(one, jnp.asarray(positions, jnp.float32))
     _, rest_area = one(jnp.asarray(rest, jnp.float32))
     return occluded, (area / rest_area).astype(jnp.float32)
+
+
+def rescore(dataset, cfg: SimConfig | None = None):
+    """The dataset with severity and area ratio recomputed from its positions.
+
+    Args:
+      dataset: a `jaxtouch.data.Dataset`.
+      cfg: the simulation config (default: the object's preset).
+
+    Returns:
+      A copy with `severity` and `area_ratio` replaced and `sim_params['severity']` naming
+      the measure.
+    """
+    import dataclasses
+
+    from jaxtouch.sim.config import get_sim_config
+
+    cfg = cfg or get_sim_config(dataset.object)
+    severity, area = severity_batch(dataset.positions, dataset.rest_positions, cfg)
+    params = dict(dataset.sim_params, severity=severity_name(cfg))
+    return dataclasses.replace(dataset, severity=np.asarray(severity, np.float32),
+                               area_ratio=np.asarray(area, np.float32), sim_params=params)
+
+
+def severity_name(cfg: SimConfig) -> str:
+    """What a dataset's `severity` field measures for this object."""
+    return "rope_curl" if cfg.dim == 1 else "occluded_fraction"

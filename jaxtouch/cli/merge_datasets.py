@@ -1,0 +1,28 @@
+"""`jaxtouch merge-datasets`: join dataset pieces made with `simulate --slots` into one file."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "merge-datasets",
+        help="join dataset pieces (simulate --slots A:B) into one dataset .npz",
+        description="Merge pieces of one dataset (same object, seed, backend, n and parameters) whose "
+        "slots tile 0..n-1; the result equals the dataset one simulate run would have written.",
+    )
+    p.add_argument("pieces", nargs="+", help="piece .npz files, in any order")
+    p.add_argument("--out", required=True, help="output .npz path")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from jaxtouch.data import load_dataset, save_dataset
+    from jaxtouch.sim.merge import merge_datasets
+
+    merged = merge_datasets([load_dataset(p) for p in args.pieces])
+    path = save_dataset(merged, args.out)
+    print(f"wrote {path}: {len(merged)} {merged.object} configurations from {len(args.pieces)} pieces, "
+          f"{merged.n_rejected} rejected and replaced")
+    return 0
