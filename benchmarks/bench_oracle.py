@@ -105,8 +105,8 @@ def main(argv=None) -> int:
     touches = random_touches(jax.random.key(3), vertices, args.budget - 1, args.budget)
     grid = jnp.asarray(spec.grid_coords())
 
-    def oracle_step(p, t, v, e):
-        errors = oracle.candidate_errors(lambda tt: ensemble.belief(p, tt), t, v, e, args.oracle_batch_size)
+    def oracle_step(p, t, v, e, batch_size=args.oracle_batch_size):
+        errors = oracle.candidate_errors(lambda tt: ensemble.belief(p, tt), t, v, e, batch_size)
         return choose(-errors, t.touched(n)), errors
 
     def learned_step(p, ap, t):
@@ -119,7 +119,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     compiled = oracle_jit.lower(params, touches, vertices, noise).compile()
     compile_s = time.perf_counter() - t0
-    cost = compiled.cost_analysis()
+    # Count FLOPs on the unchunked program: XLA's cost analysis counts a lax.map loop body once.
+    counted = compiled if args.oracle_batch_size is None else jax.jit(
+        lambda *a: oracle_step(*a, batch_size=None)).lower(params, touches, vertices, noise).compile()
+    cost = counted.cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     flops = float(cost.get("flops", float("nan")))
     bytes_accessed = float(cost.get("bytes accessed", float("nan")))

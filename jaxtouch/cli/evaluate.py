@@ -40,8 +40,10 @@ def register(subparsers) -> None:
     p.add_argument("--split", default="test", choices=["test", "train"], help="which split to roll out on (default test)")
     p.add_argument("--initial", type=int, default=None, help="random touches before a policy chooses (default: the object's)")
     p.add_argument("--seed", type=int, default=0, help="base seed of noise, initial touches and random choices")
-    p.add_argument("--rollout-batch-size", type=int, default=32,
-                   help="rollouts run at once (default 32; bounds memory with the oracle)")
+    p.add_argument("--rollout-batch-size", type=int, default=64,
+                   help="rollouts run at once for the deployable policies (default 64)")
+    p.add_argument("--oracle-rollout-batch-size", type=int, default=8,
+                   help="rollouts run at once for the oracle, which reconstructs N candidates per step (default 8)")
     p.add_argument("--oracle-batch-size", type=int, default=None,
                    help="candidates the oracle reconstructs at once (default: all N)")
     p.set_defaults(func=run)
@@ -64,7 +66,7 @@ def run(args) -> int:
     names = policies.parse_names(args.policies)
     initial = spec.initial_touches if args.initial is None else args.initial
     check_budget(spec, args.budget, initial)
-    for name in ("seeds", "rollout_batch_size", "oracle_batch_size"):
+    for name in ("seeds", "rollout_batch_size", "oracle_rollout_batch_size", "oracle_batch_size"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
@@ -97,11 +99,15 @@ def run(args) -> int:
     print(f"evaluating {', '.join(names)} on {n_configs} {args.split} {spec.name} configurations x "
           f"{args.seeds} seeds, budget {args.budget} ({initial} random first), device {device}", flush=True)
     t0 = time.perf_counter()
-    results = evaluate_policies(
-        built, est.ensemble.belief, est.params, spec, vertices, jax.random.key(args.seed), args.budget,
-        seeds=args.seeds, initial=initial, batch_size=min(args.rollout_batch_size, n_configs * args.seeds),
-        log=lambda line: print(line, flush=True),
-    )
+    results = {}
+    for name, policy in built.items():
+        # The oracle holds N candidate reconstructions per rollout step: fewer rollouts at once.
+        batch = args.oracle_rollout_batch_size if policy.needs_truth else args.rollout_batch_size
+        results.update(evaluate_policies(
+            {name: policy}, est.ensemble.belief, est.params, spec, vertices, jax.random.key(args.seed), args.budget,
+            seeds=args.seeds, initial=initial, batch_size=min(batch, n_configs * args.seeds),
+            log=lambda line: print(line, flush=True),
+        ))
     out = {}
     for name, result in results.items():
         entry = summarize(result.errors)
