@@ -211,3 +211,35 @@ def test_show_dataset_png(tmp_path, capsys):
     assert img[..., :3].std() > 0.05                          # something was drawn
     assert main(["show-dataset", "--data", str(path), "--out", str(tmp_path / "x.jpg")]) == 2
     assert "must be a .png" in capsys.readouterr().err
+
+
+def test_spare_attempts_give_the_one_at_a_time_result(monkeypatch):
+    """A padded MJX batch filled with further attempts picks, per slot, the first attempt that
+    settles: the dataset and rejection counts equal those of trying attempts one at a time."""
+    from jaxtouch.sim import backend_mjx
+
+    cfg = get_sim_config("rope")
+    rest = build_scene(cfg).rest_positions
+
+    def fake(params):      # a world "settles" iff its first vertex starts at y > 0 (random yaw)
+        x = rest[None] + params.qpos0.reshape(len(params.qpos0), -1, 3)
+        codes = np.where(params.qpos0[:, 1] > 0, status.OK, status.ESCAPED)
+        return x, codes, np.full(len(codes), 7)
+
+    class FakeRunner:
+        def __init__(self, scene, batch_size, log=None):
+            pass
+
+        def run(self, params, progress=None):
+            n = len(params.qpos0)
+            assert n & (n - 1) == 0                      # a power-of-two bucket
+            return fake(params)
+
+    monkeypatch.setattr(backend_mjx, "MjxRunner", FakeRunner)
+    monkeypatch.setattr(backend_c, "simulate_c", lambda scene, params, workers=1, progress=None: fake(params))
+    mjx = simulate("rope", 5, seed=2, backend="mjx", batch_size=16)
+    one = simulate("rope", 5, seed=2, backend="c")
+    assert one.n_rejected > 0                            # the fake rejects about half the worlds
+    np.testing.assert_array_equal(mjx.positions, one.positions)
+    assert mjx.n_rejected == one.n_rejected
+    assert mjx.sim_params["rejected_by_reason"] == one.sim_params["rejected_by_reason"]

@@ -88,5 +88,6 @@ def test_simulate_mjx_equals_c_rope_dataset():
 
 
 def test_bucket_sizes():
-    assert [bucket_size(n, 1024) for n in (1, 2, 3, 5, 1000, 1024, 4000)] == [1, 2, 4, 8, 1024, 1024, 1024]
+    assert [bucket_size(n, 1024) for n in (1, 3, 50, 65, 1000, 1024, 4000)] == [64, 64, 64, 128, 1024, 1024, 1024]
+    assert [bucket_size(n, 2) for n in (1, 2, 3)] == [1, 2, 2]
     assert bucket_size(300, 256) == 256

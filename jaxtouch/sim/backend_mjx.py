@@ -57,14 +57,17 @@ as C MuJoCo ignores an unconverged solver."""
 
 
 def bucket_size(n: int, batch_size: int) -> int:
-    """Worlds per compiled batch for n pending worlds: the next power of two, capped.
+    """Worlds per compiled batch for n pending worlds: the next power of two, at least
+    batch_size // 16, at most batch_size.
 
-    Few distinct sizes means few compilations; the padding is filled with further attempts
-    of pending slots by the caller, so it is useful work, not waste.
+    Few distinct sizes means few compilations: after a full first round, every later round of
+    replacements (a few percent of the slots) runs at the floor size, compiled once. The
+    padding is filled with further attempts of the pending slots by the caller, so it is
+    useful work: a round of 64 worlds for 10 pending slots tries 6 or 7 attempts of each.
     """
     if n >= batch_size:
         return batch_size
-    return min(batch_size, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
+    return min(batch_size, max(batch_size // 16, 1 << max(0, math.ceil(math.log2(max(n, 1))))))
 
 
 @jax.tree_util.register_dataclass

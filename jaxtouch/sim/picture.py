@@ -65,8 +65,12 @@ def dataset_figure(dataset: Dataset, n: int = 12, *, columns: int | None = None,
         ax.view_init(elev=55, azim=-60)
         ax.set_axis_off()
         ax.set_title(f"#{i}  sev {dataset.severity[i]:.2f}  area {dataset.area_ratio[i]:.2f}", fontsize=9)
+    from jaxtouch.sim.config import get_sim_config
+    from jaxtouch.sim.severity import severity_name
+
+    measure = dataset.sim_params.get("severity") or severity_name(get_sim_config(dataset.object))
     fig.suptitle(f"{dataset.object}: {len(picks)} of {len(dataset)} settled configurations, "
-                 f"by severity (least to most occluded); colour = height", fontsize=11)
+                 f"ascending severity ({measure.replace('_', ' ')}); colour = height", fontsize=11)
     fig.tight_layout()
     return fig
 
