@@ -221,6 +221,7 @@ def reproduce(config: ReproduceConfig, out_dir: str | os.PathLike, *, only: Sequ
     ctx.log(f"reproduce --preset {config.name} --out {out_dir}: {len(chosen)} parts "
             f"({', '.join(p.name for p in chosen)})")
     report = None
+    failed: list[str] = []
     try:
         for i, part in enumerate(chosen, 1):
             if not force and part.done(ctx):
@@ -229,7 +230,14 @@ def reproduce(config: ReproduceConfig, out_dir: str | os.PathLike, *, only: Sequ
             ctx.check_time()
             t0 = time.perf_counter()
             ctx.log(f"({i}/{len(chosen)}) {part.name} ...")
-            result = part.run(ctx)
+            try:
+                result = part.run(ctx)
+            except JaxtouchError as e:
+                # A missing input (e.g. a dataset or checkpoint not shipped yet) fails this
+                # part only; the others run and the report marks what is missing.
+                failed.append(f"{part.name} ({e})")
+                ctx.log(f"({i}/{len(chosen)}) {part.name}: FAILED: {e}")
+                continue
             if part.name == "report":
                 report = result
             ctx.log(f"({i}/{len(chosen)}) {part.name}: finished in {time.perf_counter() - t0:.1f}s")
@@ -237,6 +245,8 @@ def reproduce(config: ReproduceConfig, out_dir: str | os.PathLike, *, only: Sequ
         ctx.log(f"time limit reached ({e}): stopped cleanly; rerun the same command to continue")
         write(ctx)
         raise
+    if failed:
+        raise JaxtouchError(f"{len(failed)} part(s) failed: " + "; ".join(failed))
     return report
 
 

@@ -193,6 +193,9 @@ class Assets:
         if train_config.oracle_batch_size is None and cfg.oracle_candidates is not None:
             # Bound the oracle's memory as in the evaluation (the result does not change).
             train_config = dataclasses.replace(train_config, oracle_batch_size=min(spec.n_vertices, cfg.oracle_candidates))
+        if train_config.rollout_batch_size is None:
+            # Collection rollouts at once: each holds its oracle's candidate reconstructions.
+            train_config = dataclasses.replace(train_config, rollout_batch_size=cfg.oracle_batch_size)
         t0 = time.perf_counter()
         self.log(f"training the {obj} acquisition: {train_config.rounds} rounds x {train_config.configs_per_round} configs")
         params, history = acquisition.train(

@@ -70,6 +70,24 @@ def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
     return rows
 
 
+def training_times(results_dir: str | os.PathLike) -> list[list[str]]:
+    """Wall time of every model trained by this run (from its checkpoint's config.json)."""
+    import json
+
+    rows = []
+    for config in sorted(Path(results_dir).glob("checkpoints/*/*/config.json")):
+        try:
+            doc = json.loads(config.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        wall = (doc.get("metadata") or {}).get("wall_time_s")
+        if wall is None and isinstance((doc.get("history") or {}).get("seconds"), list):
+            wall = sum(doc["history"]["seconds"])
+        if wall is not None:
+            rows.append([f"train {config.parent.parent.name}/{config.parent.name}", "", f"{float(wall):.0f}"])
+    return rows
+
+
 def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = None) -> str:
     """The report's markdown from result documents."""
     run_info = run_info or {}
@@ -168,7 +186,8 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
         errs = "; ".join(f"config {i}: random {r * 1000:.1f} mm, learned {l * 1000:.1f} mm" for i, r, l in zip(
             qd["test_ids"], qd["policies"]["random"]["final_error"], qd["policies"]["learned"]["final_error"]))
         out += [f"Figure (a) errors after {qd['touches']} touches: {errs}.", ""]
-    out += ["## Run time", "", tables.markdown_table(["result", "preset", "seconds"], _seconds(results)), ""]
+    out += ["## Run time", "", tables.markdown_table(["result", "preset", "seconds"],
+                                                   run_info.get("training_rows", []) + _seconds(results)), ""]
     if run_info.get("wall_s") is not None:
         out += [f"This invocation's wall time: {run_info['wall_s']:.0f} s.", ""]
     return "\n".join(out)
@@ -177,6 +196,7 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
 def write_report(results_dir: str | os.PathLike, run_info: dict[str, Any] | None = None) -> Path:
     """Render REPORT.md from the results in `results_dir`, atomically; returns its path."""
     path = Path(results_dir) / "REPORT.md"
+    run_info = {**(run_info or {}), "training_rows": training_times(results_dir)}
     text = render(read_all(results_dir), run_info)
     with atomic_path(path) as tmp:
         tmp.write_text(text)
