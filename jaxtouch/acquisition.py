@@ -102,8 +102,9 @@ class TrainConfig:
     """Softmax temperature of the ranking loss, in percent-change units."""
     oracle_batch_size: int | None = None
     """Candidates reconstructed at once by the oracle; None: all N (bound it on cloth)."""
-    rollout_batch_size: int | None = None
-    """Collection rollouts run at once; None: all configurations of the round."""
+    rollout_batch_size: int | None = 8
+    """Collection rollouts run at once (each holds N candidate reconstructions per step, so
+    cloth needs a small number); None: all configurations of the round."""
 
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {
@@ -217,7 +218,7 @@ def collect(
         return result.records, result.errors
 
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(vertices.shape[0]))
-    if rollout_batch_size is None:
+    if rollout_batch_size is None or rollout_batch_size >= vertices.shape[0]:
         (feats, targets, valid), errors = jax.vmap(one)((vertices, keys))
     else:
         (feats, targets, valid), errors = jax.lax.map(one, (vertices, keys), batch_size=rollout_batch_size)

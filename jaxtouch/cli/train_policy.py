@@ -37,7 +37,7 @@ def register(subparsers) -> None:
     p.add_argument("--oracle-batch-size", type=int, default=None,
                    help="candidates the oracle reconstructs at once (default: all; bound it for memory)")
     p.add_argument("--rollout-batch-size", type=int, default=None,
-                   help="collection rollouts run at once (default: all configurations of a round)")
+                   help="collection rollouts run at once (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialization, configuration draws and rollouts")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
     p.set_defaults(func=run)
