@@ -10,6 +10,9 @@ from jaxtouch.experiments.verdict import SPREAD_FACTOR
 from jaxtouch.objects import get_object
 
 MISSING = "—"
+"""A number of ours that was not measured."""
+NOT_IN_PAPER = "n/a"
+"""A cell the paper gives no number for."""
 
 
 def fmt_stat(stat: dict | None, signed: bool = True, digits: int = 1) -> str:
@@ -90,7 +93,7 @@ def ablation(doc: dict | None) -> str:
         s = estimation_stat(doc, "cloth", "xattn_vs_deepsets", k)
         errs = [node.get("error", {}).get(a, [None] * 4)[i] for a in ("xattn", "deepsets")]
         rows.append([str(k)] + [MISSING if e is None else f"{e['mean'] * 1000:.1f} ± {e['std'] * 1000:.1f}" for e in errs]
-                    + [MISSING if ref is None else fmt_paper(ref), fmt_stat(s) + ("" if ref is None else mark(s, ref))])
+                    + [NOT_IN_PAPER if ref is None else fmt_paper(ref), fmt_stat(s) + ("" if ref is None else mark(s, ref))])
     return markdown_table(["K", "xattn E (mm)", "deepsets E (mm)", "margin (paper)", "margin (ours)"], rows)
 
 
@@ -145,7 +148,7 @@ def occlusion(doc: dict | None, obj: str) -> str:
             ref = None
             if obj == "cloth" and t != 1:
                 ref = paper.OCCLUSION_CLOTH[p][0 if t == 0 else 1]
-            row += [MISSING if ref is None else fmt_paper(ref),
+            row += [NOT_IN_PAPER if ref is None else fmt_paper(ref),
                     fmt_stat(g) + ("" if ref is None else mark(g, ref))]
             row.append(str((node["n_configs"].get(p) or [0] * 3)[t]))
         rows.append(row)
