@@ -90,3 +90,19 @@ def test_report_alone_from_no_results(tmp_path):
     text = report.read_text()
     assert "not measured" in text and "## Table II" in text
     assert not list(tmp_path.glob("*.json"))
+
+
+def test_a_part_with_missing_input_fails_alone(tmp_path, monkeypatch):
+    """A dataset or checkpoint that is not there fails its part with a clear error; the
+    other parts still run and the report is written, marking it not measured."""
+    from jaxtouch.errors import DatasetError, JaxtouchError
+    from jaxtouch.experiments.assets import Assets
+
+    def missing(self, obj):
+        raise DatasetError(f"dataset file not found: data/{obj}.npz")
+
+    monkeypatch.setattr(Assets, "dataset", missing)
+    with pytest.raises(JaxtouchError, match=r"1 part\(s\) failed: softbody \(dataset file not found"):
+        reproduce(get_preset("quick"), tmp_path, only=["softbody", "report"], log=lambda _: None)
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "Soft body: +71 to +80% vs GPIS | not measured" in text
