@@ -4,7 +4,7 @@ Run by tests/test_sharding.py in a subprocess with
 `XLA_FLAGS=--xla_force_host_platform_device_count=4 JAX_PLATFORMS=cpu` (the device count
 is fixed when JAX starts, so it cannot be changed inside the pytest process):
 
-    python tests/sharding_check.py {train,rollout,mjx} OUT_DIR
+    python tests/sharding_check.py {train,rollout,mjx,all} OUT_DIR
 
 It writes OUT_DIR/<workload>.npz with `sharded_*` and `single_*` arrays and
 OUT_DIR/<workload>.json with facts about the sharded outputs (device sets, shard counts,
@@ -17,6 +17,7 @@ import functools
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import jax
@@ -36,27 +37,33 @@ def placement(x: jax.Array) -> dict:
     }
 
 
+TINY_MODEL = dict(width=16, heads=2, token_depth=1, decoder_depth=1)
+"""The smallest model that still has every layer: compile time, not accuracy, matters here."""
+
+
 def check_train(out: Path):
     """Data-parallel ensemble training vs the plain one-device run, end to end through train()."""
     from jaxtouch import data
     from jaxtouch.ensemble import Ensemble
     from jaxtouch.model import ModelConfig
-    from jaxtouch.train import Trainer, TrainConfig, _train_chunk, resolve_touch_range, train
+    from jaxtouch.train import Trainer, TrainConfig, _train_chunk, resolve_touch_range, split_validation, train
 
     mesh = sharding.make_mesh(sharding.MeshConfig(devices="auto", distributed="off"))
     ds = data.synthetic("rope", 24, seed=0)
-    model_config = ModelConfig(grid_shape=(40, 1), width=16, heads=2)
+    model_config = ModelConfig(grid_shape=(40, 1), **TINY_MODEL)
     train_config = TrainConfig(steps=6, batch_size=8, members=2, log_every=3, warmup_steps=2)
     with tempfile.TemporaryDirectory() as tmp:
         single = train(ds, model_config, train_config, Path(tmp) / "single", progress=False)
         sharded = train(ds, model_config, train_config, Path(tmp) / "sharded", progress=False, mesh=mesh)
 
     # The sharded train step itself: params replicated, gradients all-reduced across devices.
+    # Same trainer, input shardings and chunk length as inside train(): the cached program.
     trainer = Trainer(Ensemble(model_config), train_config, resolve_touch_range(train_config, ds.spec), mesh)
     state = sharding.replicate(trainer.init(jax.random.key(1)), mesh)
-    positions = sharding.replicate(jnp.asarray(ds.train.positions), mesh)
+    fit_idx, _ = split_validation(len(ds.train), train_config.val_fraction, train_config.seed)
+    positions = sharding.replicate(jnp.asarray(ds.train.positions[fit_idx]), mesh)
     key = sharding.replicate(jax.random.key(2), mesh)
-    compiled = _train_chunk.lower(trainer, state, key, positions, length=1).compile()
+    compiled = _train_chunk.lower(trainer, state, key, positions, length=train_config.log_every).compile()
     hlo = compiled.as_text()
     state, _ = compiled(state, key, positions)
     leaf = jax.tree_util.tree_leaves(state.params)[0]
@@ -82,7 +89,7 @@ def check_rollout(out: Path):
 
     mesh = sharding.make_mesh(sharding.MeshConfig(distributed="off"))
     spec = get_object("rope")
-    ensemble = Ensemble(ModelConfig(grid_shape=spec.grid_shape, width=16, heads=2))
+    ensemble = Ensemble(ModelConfig(grid_shape=spec.grid_shape, **TINY_MODEL))
     params = ensemble.init(jax.random.key(0), 3)
     vertices = jnp.asarray(data.synthetic("rope", 5, seed=2).positions)
     key = jax.random.key(3)
@@ -175,7 +182,13 @@ def check_mjx(out: Path):
     (out / "mjx.json").write_text(json.dumps({"mesh_size": mesh.size, "qpos": placement(sharded)}))
 
 
+CHECKS = {"train": check_train, "rollout": check_rollout, "mjx": check_mjx}
+
 if __name__ == "__main__":
     workload, out_dir = sys.argv[1], Path(sys.argv[2])
     out_dir.mkdir(parents=True, exist_ok=True)
-    {"train": check_train, "rollout": check_rollout, "mjx": check_mjx}[workload](out_dir)
+    # 'all' runs every check in this one process: one JAX start-up instead of three.
+    for name in CHECKS if workload == "all" else [workload]:
+        t0 = time.perf_counter()
+        CHECKS[name](out_dir)
+        print(f"{name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)

@@ -34,13 +34,20 @@ MJX_QPOS_ATOL = 1e-5
 HELPER = Path(__file__).with_name("sharding_check.py")
 
 
-def run_helper(workload: str, out: Path) -> tuple[dict, dict]:
-    """Run one workload of the helper on 4 simulated devices; returns (arrays, facts)."""
+@pytest.fixture(scope="module")
+def sharded_results(tmp_path_factory) -> Path:
+    """Run every workload of the helper once, on 4 simulated devices, in one subprocess."""
+    out = tmp_path_factory.mktemp("sharding")
     env = dict(os.environ, JAX_PLATFORMS="cpu",
                XLA_FLAGS=f"--xla_force_host_platform_device_count={SIMULATED_DEVICES}")
-    proc = subprocess.run([sys.executable, str(HELPER), workload, str(out)], env=env,
+    proc = subprocess.run([sys.executable, str(HELPER), "all", str(out)], env=env,
                           capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, f"{workload} helper failed:\n{proc.stderr[-4000:]}"
+    assert proc.returncode == 0, f"sharding helper failed:\n{proc.stderr[-4000:]}"
+    return out
+
+
+def load_results(out: Path, workload: str) -> tuple[dict, dict]:
+    """(arrays, facts) the helper saved for one workload."""
     with np.load(out / f"{workload}.npz") as z:
         arrays = {k: z[k] for k in z.files}
     return arrays, json.loads((out / f"{workload}.json").read_text())
@@ -120,8 +127,8 @@ def test_keys_replicate():
 # ------------------------------------------------------------- 4 simulated devices (subprocess)
 
 
-def test_sharded_training_matches_one_device(tmp_path):
-    arrays, facts = run_helper("train", tmp_path)
+def test_sharded_training_matches_one_device(sharded_results):
+    arrays, facts = load_results(sharded_results, "train")
     assert facts["mesh_size"] == SIMULATED_DEVICES
     # Data parallel: params replicated on all 4 devices, gradients all-reduced across them.
     assert facts["params"]["devices"] == list(range(SIMULATED_DEVICES))
@@ -134,8 +141,8 @@ def test_sharded_training_matches_one_device(tmp_path):
     np.testing.assert_allclose(arrays["sharded_final_loss"], arrays["single_final_loss"], rtol=TRAIN_LOSS_RTOL)
 
 
-def test_sharded_rollouts_match_one_device(tmp_path):
-    arrays, facts = run_helper("rollout", tmp_path)
+def test_sharded_rollouts_match_one_device(sharded_results):
+    arrays, facts = load_results(sharded_results, "rollout")
     for name in ("variance", "oracle"):
         np.testing.assert_array_equal(arrays[f"sharded_{name}_ids"], arrays[f"single_{name}_ids"], err_msg=name)
         np.testing.assert_allclose(arrays[f"sharded_{name}_errors"], arrays[f"single_{name}_errors"],
@@ -147,9 +154,8 @@ def test_sharded_rollouts_match_one_device(tmp_path):
     assert not oracle["fully_replicated"]
 
 
-def test_sharded_mjx_worlds_match_one_device(tmp_path):
-    pytest.importorskip("mujoco.mjx")
-    arrays, facts = run_helper("mjx", tmp_path)
+def test_sharded_mjx_worlds_match_one_device(sharded_results):
+    arrays, facts = load_results(sharded_results, "mjx")
     assert np.all(np.isfinite(arrays["sharded_qpos"]))
     # The spheres really fell (the physics ran), and each world on its device matches.
     assert np.all(arrays["single_qpos"][:, 2] < arrays["initial_qpos"][:, 2])
