@@ -60,8 +60,10 @@ def dataset_figure(dataset: Dataset, n: int = 12, *, columns: int | None = None,
         half = 0.5 * float(np.max(x.max(0) - x.min(0))) + 1e-3
         ax.set_xlim(centre[0] - half, centre[0] + half)
         ax.set_ylim(centre[1] - half, centre[1] + half)
-        ax.set_zlim(max(0.0, centre[2] - half), max(0.0, centre[2] - half) + 2 * half)
-        ax.set_box_aspect((1, 1, 1))
+        z0 = max(0.0, centre[2] - 0.6 * half)
+        ax.set_zlim(z0, z0 + 1.2 * half)
+        # A flatter box and a zoom fill the panel: settled objects are wide and low.
+        ax.set_box_aspect((1, 1, 0.6), zoom=1.35)
         ax.view_init(elev=55, azim=-60)
         ax.set_axis_off()
         ax.set_title(f"#{i}  sev {dataset.severity[i]:.2f}  area {dataset.area_ratio[i]:.2f}", fontsize=9)
