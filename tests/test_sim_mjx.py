@@ -22,6 +22,9 @@ CLOTH_TOL = 1e-4
 """Self-colliding cloth after 20 steps, metres (measured 1.9e-7); contact is chaotic, so only a
 short horizon is compared to a tight tolerance."""
 
+SOFTBODY_TOL = 1e-5
+"""Soft body after 80 steps (5 chunks of 16), metres (measured 1.1e-7)."""
+
 WORLDS = 2
 
 
@@ -37,15 +40,21 @@ def cloth():
     return _setup("cloth", crumple_time=0.04, max_time=0.04)
 
 
+@pytest.fixture(scope="module")
+def softbody():
+    return _setup("softbody", crumple_time=0.04, max_time=0.04)
+
+
 @pytest.mark.timeout(600)
-def test_mjx_matches_c_cloth_from_identical_worlds(cloth):
-    scene, params, runner = cloth
+@pytest.mark.parametrize("which, tol", [("cloth", CLOTH_TOL), ("softbody", SOFTBODY_TOL)])
+def test_mjx_matches_c_from_identical_worlds(which, tol, request):
+    scene, params, runner = request.getfixturevalue(which)
     x, codes, chunks = runner.run_batch(params)
     xc, codes_c, chunks_c = backend_c.simulate_c(scene, params)
     assert np.all(np.isfinite(x))
     np.testing.assert_array_equal(codes, codes_c)
     np.testing.assert_array_equal(chunks, chunks_c)
-    np.testing.assert_allclose(x, xc, atol=CLOTH_TOL, rtol=0)
+    np.testing.assert_allclose(x, xc, atol=tol, rtol=0)
     start = scene.rest_positions + params.qpos0.reshape(WORLDS, -1, 3)
     assert np.max(np.linalg.norm(x - start, axis=-1)) > 0.001      # it fell: not a still state
 
@@ -68,6 +77,21 @@ def test_mjx_overflow_bit_rejects_world(cloth):
         del runner._templates[WORLDS]
     np.testing.assert_array_equal(codes, status.OVERFLOW)
     np.testing.assert_array_equal(chunks, 1)                          # caught after the first chunk
+
+
+@pytest.mark.timeout(600)
+def test_failed_world_is_flagged_and_isolated(softbody):
+    scene, params, runner = softbody
+    # World 0 starts outside the scene bounds; world 1 is untouched and must not notice.
+    qpos = params.qpos0.reshape(WORLDS, -1, 3).copy()
+    qpos[0, :, 0] += 2.5 * scene.config.scene_bound
+    mixed = params.replace(qpos0=qpos.reshape(WORLDS, -1))
+    x, codes, chunks = runner.run_batch(mixed)
+    xc, codes_c, chunks_c = backend_c.simulate_c(scene, mixed)
+    np.testing.assert_array_equal(codes, [status.ESCAPED, codes_c[1]])
+    np.testing.assert_array_equal(codes_c[0], status.ESCAPED)
+    np.testing.assert_array_equal(chunks, chunks_c)
+    np.testing.assert_allclose(x[1], xc[1], atol=SOFTBODY_TOL, rtol=0)
 
 
 @pytest.mark.timeout(600)

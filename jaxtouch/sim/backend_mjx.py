@@ -15,8 +15,9 @@ Per-world randomization: the obstacle's mocap position is Data (batched naturall
 batched Model with an in_axes tree (the mujoco_playground domain-randomization pattern).
 
 A finished world (settled or failed) keeps its recorded positions and code; its state is
-pinned at the finishing configuration with zero velocity so it cannot blow up or flood the
-shared contact buffer while the rest of the batch runs. The host runs the compiled scan in
+pinned at the finishing configuration (a blown-up one at its initial state) with zero
+velocity and warm start, so it cannot blow up or flood the shared contact buffer while the
+rest of the batch runs. The host runs the compiled scan in
 segments of `segment_chunks` chunks so it can report progress and stop as soon as every world
 of the batch is finished; the segment function is compiled once per batch size.
 
@@ -173,12 +174,13 @@ class MjxRunner:
         running = state.code == RUNNING
         d = state.data
 
-        def prepare(p, qpos, qvel, qpos_final, run):
+        def prepare(p, qpos, qvel, warmstart, qpos_final, run):
             grabbed = jnp.where(chunk < cfg.crumple_chunks, grab_velocity(p, t, qvel, xp=jnp), qvel)
-            return jnp.where(run, qpos, qpos_final), jnp.where(run, grabbed, 0.0)
+            return jnp.where(run, qpos, qpos_final), jnp.where(run, grabbed, 0.0), jnp.where(run, warmstart, 0.0)
 
-        qpos, qvel = jax.vmap(prepare)(params, d.qpos, d.qvel, state.qpos_final, running)
-        d = d.replace(qpos=qpos, qvel=qvel)
+        qpos, qvel, warmstart = jax.vmap(prepare)(
+            params, d.qpos, d.qvel, d.qacc_warmstart, state.qpos_final, running)
+        d = d.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warmstart)
         step = jax.vmap(mjx.step, in_axes=(in_axes, 0))
         d = jax.lax.fori_loop(0, cfg.chunk_steps, lambda _, dd: step(model, dd), d)
 
@@ -204,7 +206,9 @@ class MjxRunner:
         return BatchState(
             data=d,
             positions=jnp.where(running[:, None, None], x, state.positions),
-            qpos_final=jnp.where(finishing[:, None], d.qpos, state.qpos_final),
+            # A blown-up world is pinned at its (finite) initial state instead.
+            qpos_final=jnp.where(finishing[:, None], jnp.where(finite[:, None], d.qpos, params.qpos0),
+                                 state.qpos_final),
             code=code,
             chunks=jnp.where(running, chunk + 1, state.chunks),
             quiet=jnp.where(running, quiet, state.quiet),
