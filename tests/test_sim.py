@@ -243,3 +243,13 @@ def test_spare_attempts_give_the_one_at_a_time_result(monkeypatch):
     np.testing.assert_array_equal(mjx.positions, one.positions)
     assert mjx.n_rejected == one.n_rejected
     assert mjx.sim_params["rejected_by_reason"] == one.sim_params["rejected_by_reason"]
+
+
+def test_auto_backend_is_c_without_gpu():
+    from jaxtouch.sim import resolve_backend
+
+    has_gpu = any(d.platform == "gpu" for d in jax.devices())
+    assert resolve_backend("auto") == ("mjx" if has_gpu else "c")
+    assert resolve_backend("mjx") == "mjx"
+    with pytest.raises(SimulationError, match="unknown backend"):
+        resolve_backend("cuda")

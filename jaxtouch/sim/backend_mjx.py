@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
 
 import jax
 import jax.numpy as jnp
@@ -246,6 +247,7 @@ class MjxRunner:
         state = self._init(self._template(b), params)
         done_before = 0
         chunk0 = 0
+        start = time.perf_counter()
         while chunk0 < cfg.max_chunks:
             length = min(self.segment_chunks, cfg.max_chunks - chunk0)
             state = self._advance(params, state, jnp.int32(chunk0), length=length)
@@ -257,7 +259,8 @@ class MjxRunner:
             done_before = done
             if self.log is not None:
                 ok = int(np.sum(codes == status.OK))
-                self.log(f"{label}t={chunk0 * cfg.chunk_time:.2f}s: {done}/{b} finished ({ok} settled)")
+                self.log(f"{label}t={chunk0 * cfg.chunk_time:.2f}s: {done}/{b} finished ({ok} settled), "
+                         f"{time.perf_counter() - start:.0f}s wall")
             if done == b:
                 break
         codes = np.asarray(state.code).astype(np.int64)
