@@ -110,7 +110,10 @@ class MjxRunner:
     def __init__(self, scene: Scene, batch_size: int = 256, segment_chunks: int = 25, log=None):
         import warp
 
-        warp.config.quiet = True     # no init banner on stdout (the CLI's stdout is its summary)
+        # No init banner or per-module load lines on stdout (the CLI's stdout is its summary);
+        # `run_batch` logs one line before the first, compiling, call instead.
+        warp.config.quiet = True
+        warp.config.log_level = warp.LOG_WARNING
         from mujoco import mjx
 
         if batch_size < 1:
@@ -244,6 +247,9 @@ class MjxRunner:
         params = jax.tree_util.tree_map(jnp.asarray, params)
         params = params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
             "qpos0", "obstacle_pos", "obstacle_size", "weights", "t0", "duration", "displacement", "lift", "press")})
+        if self.log is not None and b not in self._templates:
+            self.log(f"{label}compiling for {b} worlds (Warp kernels on first use: ~1 min on a CPU, "
+                     f"~4 min on a cold GPU, then cached in ~/.cache/warp)")
         state = self._init(self._template(b), params)
         done_before = 0
         chunk0 = 0
