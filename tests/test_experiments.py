@@ -247,3 +247,9 @@ def test_sampled_oracle_scores_equal_the_exact_oracle_on_its_candidates():
     assert len(picked) == 10
     assert not np.any(np.asarray(touches.touched(spec.n_vertices))[picked])
     np.testing.assert_allclose(-scores[picked], exact[picked], atol=ERROR_ATOL)
+
+
+def test_candidate_batch_divides_the_vertices():
+    assert configs.candidate_batch(400, 200) == 200
+    assert configs.candidate_batch(216, 200) == 108
+    assert configs.candidate_batch(40, 200) is None and configs.candidate_batch(216, None) is None

@@ -34,7 +34,7 @@ import numpy as np
 
 from jaxtouch import policies, rollout
 from jaxtouch.experiments.assets import TimeLimitReached
-from jaxtouch.experiments.configs import severity_thirds, stable_id
+from jaxtouch.experiments.configs import candidate_batch, severity_thirds, stable_id
 from jaxtouch.experiments.results import mean_std, stat
 from jaxtouch.fileio import atomic_path
 from jaxtouch.objects import ObjectSpec
@@ -191,7 +191,7 @@ def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray
         n_configs, seeds = cfg.policy_size(name)
         n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
         chunk = cfg.oracle_batch_size if name == "oracle" else cfg.batch_size
-        candidates = cfg.oracle_candidates if spec.n_vertices > (cfg.oracle_candidates or spec.n_vertices) else None
+        candidates = candidate_batch(spec.n_vertices, cfg.oracle_candidates)
         t0 = time.perf_counter()
         assets.log(f"active/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")
         cache = Path(assets.out_dir) / ".partial" / f"{cfg.name}-active_{obj}-{name}-{n_configs}x{seeds}-c{chunk}"

@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxtouch import data as data_lib
 from jaxtouch.data import Dataset
-from jaxtouch.experiments.configs import evaluation_order, prefix
+from jaxtouch.experiments.configs import candidate_batch, evaluation_order, prefix
 from jaxtouch.experiments.presets import ReproduceConfig
 from jaxtouch.fileio import atomic_path
 from jaxtouch.objects import get_object
@@ -192,7 +192,7 @@ class Assets:
         train_config = acquisition.train_preset(cfg.acquisition_preset)
         if train_config.oracle_batch_size is None and cfg.oracle_candidates is not None:
             # Bound the oracle's memory as in the evaluation (the result does not change).
-            train_config = dataclasses.replace(train_config, oracle_batch_size=min(spec.n_vertices, cfg.oracle_candidates))
+            train_config = dataclasses.replace(train_config, oracle_batch_size=candidate_batch(spec.n_vertices, cfg.oracle_candidates))
         if train_config.rollout_batch_size is None:
             # Collection rollouts at once: each holds its oracle's candidate reconstructions.
             train_config = dataclasses.replace(train_config, rollout_batch_size=cfg.oracle_batch_size)

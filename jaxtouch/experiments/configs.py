@@ -60,3 +60,14 @@ def stable_id(name: str) -> int:
     import zlib
 
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
+
+
+def candidate_batch(n_vertices: int, limit: int | None) -> int | None:
+    """The largest divisor of N that is <= limit (None: all N at once).
+
+    A divisor, so `lax.map(..., batch_size)` has no remainder batch (its remainder path
+    deadlocked XLA:CPU in jax 0.10 with LAPACK calls inside the mapped function).
+    """
+    if limit is None or n_vertices <= limit:
+        return None
+    return max(d for d in range(1, limit + 1) if n_vertices % d == 0)

@@ -105,9 +105,14 @@ def estimation_errors(
     Returns:
       (seeds, B, len(budgets), len(methods)) errors, numpy.
     """
+    n = vertices.shape[0]
+    batch_size = max(1, min(int(batch_size), n))
+    # Pad to a multiple of the batch (repeating configurations, dropped below): lax.map's
+    # remainder path deadlocked XLA:CPU (jax 0.10) with the GP's LAPACK calls inside.
+    padded = np.arange(-(-n // batch_size) * batch_size) % n
     run = jax.jit(functools.partial(
-        _errors, methods=methods, budgets=tuple(budgets), seeds=int(seeds), batch_size=int(batch_size)))
-    return np.asarray(run(dict(params), jnp.asarray(vertices), key))
+        _errors, methods=methods, budgets=tuple(budgets), seeds=int(seeds), batch_size=batch_size))
+    return np.asarray(run(dict(params), jnp.asarray(vertices)[padded], key))[:, :n]
 
 
 def summarize(
