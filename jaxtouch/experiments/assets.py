@@ -13,7 +13,6 @@ ensemble trainer itself also resumes mid-run).
 from __future__ import annotations
 
 import functools
-import json
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -25,7 +24,6 @@ from jaxtouch import data as data_lib
 from jaxtouch.data import Dataset
 from jaxtouch.experiments.configs import candidate_batch, evaluation_order, prefix
 from jaxtouch.experiments.presets import ReproduceConfig
-from jaxtouch.fileio import atomic_path
 from jaxtouch.objects import get_object
 
 Log = Callable[[str], None]
@@ -218,8 +216,3 @@ class Assets:
                          "training_seed": est.train_config.seed, "width": est.model_config.width}
         return out
 
-
-def write_json(path: Path, doc: dict) -> None:
-    """Atomic JSON write (small bookkeeping files)."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(doc, indent=1) + "\n")

@@ -26,7 +26,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch.experiments.configs import stable_id
-from jaxtouch.experiments.results import mean_std, stat
+from jaxtouch.experiments.results import stat
 from jaxtouch.metrics import mean_vertex_error
 from jaxtouch.objects import ObjectSpec
 from jaxtouch.touch import random_touches

@@ -96,9 +96,6 @@ class ReproduceConfig:
         if "random" not in self.policies:
             object.__setattr__(self, "policies", ("random",) + tuple(self.policies))
 
-    def cheap_size(self) -> tuple[int | None, int]:
-        return self.active_configs, self.active_seeds
-
     def policy_size(self, policy: str) -> tuple[int | None, int]:
         """(configurations, seeds) a policy is evaluated on; the oracle gets its own budget."""
         if policy == "oracle":
@@ -132,14 +129,15 @@ def quick() -> ReproduceConfig:
     Command: `jaxtouch reproduce --preset quick --out results/quick`
     Machine: a 2-core CPU (the development machine); runtime stated in the README.
     Expected result: every section of the report filled. Estimation numbers over 30
-    configurations x 3 seeds; cheap policies over 12 configurations x 2 seeds; the oracle
-    over 3 configurations x 1 seed and, to fit a CPU, scoring 32 random candidates per step
-    (a lower bound on the full oracle): its numbers have no spread and its verdicts say so.
+    configurations x 3 seeds; cheap policies over 15 configurations x 2 seeds; the oracle
+    over 3 configurations x 2 seeds and, to fit a CPU, scoring 32 random candidates per step
+    (a lower bound on the full oracle, flagged in the report). Measured on the 2-core
+    development CPU with stand-in models of the shipped size: see the README.
     """
     return ReproduceConfig(
         name="quick", data="shipped", train=False,
         estimation_seeds=3, estimation_configs=30,
-        active_seeds=2, active_configs=12, oracle_seeds=1, oracle_configs=3, oracle_sampled_candidates=32,
+        active_seeds=2, active_configs=15, oracle_seeds=2, oracle_configs=3, oracle_sampled_candidates=32,
     )
 
 
