@@ -133,8 +133,9 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
         doc = results.get(name)
         if doc and doc.get("seed_meaning"):
             out.append(f"- `{name}`: {doc['seed_meaning'].rstrip('.')}.")
-    out += ["- Every model (ensembles, baselines, acquisition) is trained once, with training seed 0; the std is "
-            "over evaluation seeds, so it does not include the spread between training runs.", ""]
+    out += ["- Every model (ensembles, baselines, acquisition) is trained once (its path, size and training seed "
+            "are under `models` in each result file); the std is over evaluation seeds, so it does not include "
+            "the spread between training runs.", ""]
 
     t1, ab, sb = results.get("table1"), results.get("ablation"), results.get("softbody")
     out += ["## Table I: estimator vs GPIS and IDW (random touch sets)", "", tables.table1(t1), ""]
