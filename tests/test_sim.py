@@ -190,6 +190,12 @@ def test_pieces_merge_into_the_one_run_dataset(tmp_path, capsys):
         merge_datasets(pieces[:1])
     with pytest.raises(DatasetError, match="overlap"):
         merge_datasets([pieces[0], pieces[1], pieces[1]])
+    with pytest.raises(DatasetError, match="use --prefix"):
+        merge_datasets([p for p in pieces if p.sim_params["slots"][0] == 0])
+    head = merge_datasets([p for p in pieces if p.sim_params["slots"][0] == 0], prefix=True)
+    np.testing.assert_array_equal(head.positions, whole.positions[:1])    # the first slot of the run
+    np.testing.assert_array_equal(head.split, whole.split[:1])
+    assert head.sim_params["slots"] == [0, 1]
     capsys.readouterr()
     assert main(["merge-datasets", str(paths[0]), "--out", str(tmp_path / "x.npz")]) == 2
     assert "jaxtouch: error: slots have a gap at 0" in capsys.readouterr().err

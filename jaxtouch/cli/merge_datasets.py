@@ -14,6 +14,8 @@ def register(subparsers) -> None:
     )
     p.add_argument("pieces", nargs="+", help="piece .npz files, in any order")
     p.add_argument("--out", required=True, help="output .npz path")
+    p.add_argument("--prefix", action="store_true",
+                   help="allow pieces that tile only 0..m-1 (the first m configurations of the n-run)")
     p.set_defaults(func=run)
 
 
@@ -21,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from jaxtouch.data import load_dataset, save_dataset
     from jaxtouch.sim.merge import merge_datasets
 
-    merged = merge_datasets([load_dataset(p) for p in args.pieces])
+    merged = merge_datasets([load_dataset(p) for p in args.pieces], prefix=args.prefix)
     path = save_dataset(merged, args.out)
     print(f"wrote {path}: {len(merged)} {merged.object} configurations from {len(args.pieces)} pieces, "
           f"{merged.n_rejected} rejected and replaced")

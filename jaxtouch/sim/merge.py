@@ -17,12 +17,15 @@ _PER_PIECE = ("slots", "rejected_by_reason", "mean_settle_time")
 """sim_params entries that legitimately differ between pieces."""
 
 
-def merge_datasets(pieces: list[Dataset]) -> Dataset:
+def merge_datasets(pieces: list[Dataset], *, prefix: bool = False) -> Dataset:
     """Concatenate pieces in slot order into one dataset.
 
     Args:
       pieces: datasets from `simulate(..., slots=...)` of the same object, seed, backend, n
         and simulation parameters, in any order.
+      prefix: accept pieces that tile only 0..m-1 for some m < n: the result is the first m
+        configurations of the n-configuration run (a smaller dataset with the same physics
+        and the same train/test labels), and records `slots = [0, m]`.
 
     Returns:
       The merged dataset; its rejection counts are the pieces' sums.
@@ -56,8 +59,8 @@ def merge_datasets(pieces: list[Dataset]) -> Dataset:
         if b - a != len(d):
             raise DatasetError(f"piece {a}:{b} holds {len(d)} configurations, expected {b - a}")
         stop = b
-    if stop != n:
-        raise DatasetError(f"pieces cover slots 0:{stop}, the dataset has n = {n}")
+    if stop != n and not prefix:
+        raise DatasetError(f"pieces cover slots 0:{stop}, the dataset has n = {n} (use --prefix for a prefix dataset)")
 
     reasons: dict[str, int] = {}
     for d in pieces:
@@ -65,7 +68,7 @@ def merge_datasets(pieces: list[Dataset]) -> Dataset:
             reasons[k] = reasons.get(k, 0) + int(v)
     sizes = np.array([len(d) for d in pieces], np.float64)
     settle = np.array([d.sim_params.get("mean_settle_time", 0.0) for d in pieces], np.float64)
-    sim_params = dict(common, slots=[0, n], rejected_by_reason=reasons,
+    sim_params = dict(common, slots=[0, stop], rejected_by_reason=reasons,
                       mean_settle_time=float(np.sum(sizes * settle) / np.sum(sizes)))
     cat = lambda key: np.concatenate([getattr(d, key) for d in pieces])  # noqa: E731
     return Dataset(
