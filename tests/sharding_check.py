@@ -182,7 +182,24 @@ def check_mjx(out: Path):
     (out / "mjx.json").write_text(json.dumps({"mesh_size": mesh.size, "qpos": placement(sharded)}))
 
 
-CHECKS = {"train": check_train, "rollout": check_rollout, "mjx": check_mjx}
+def check_simulate(out: Path):
+    """The dataset generator itself (`simulate(backend='mjx', mesh=...)`) vs one device: a rope
+    scene cut to 25 chunks, 6 configurations in batches of 8 worlds (2 per device)."""
+    from jaxtouch.sim import get_sim_config, simulate
+
+    mesh = sharding.make_mesh(sharding.MeshConfig(distributed="off"))
+    cfg = get_sim_config("rope").replace(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
+    lines = []
+    single = simulate("rope", 6, seed=4, backend="mjx", config=cfg, batch_size=8)
+    sharded = simulate("rope", 6, seed=4, backend="mjx", config=cfg, batch_size=8, mesh=mesh, log=lines.append)
+    np.savez(out / "simulate.npz", single_positions=single.positions, sharded_positions=sharded.positions,
+             single_split=single.split, sharded_split=sharded.split)
+    (out / "simulate.json").write_text(json.dumps({
+        "mesh_size": mesh.size, "log": lines,
+        "rejected": [single.n_rejected, sharded.n_rejected]}))
+
+
+CHECKS = {"train": check_train, "rollout": check_rollout, "mjx": check_mjx, "simulate": check_simulate}
 
 if __name__ == "__main__":
     workload, out_dir = sys.argv[1], Path(sys.argv[2])

@@ -163,3 +163,20 @@ def test_sharded_mjx_worlds_match_one_device(sharded_results):
     qpos = facts["qpos"]
     assert qpos["devices"] == list(range(SIMULATED_DEVICES)) and qpos["shards"] == SIMULATED_DEVICES
     assert qpos["shard_rows"] == [2] and not qpos["fully_replicated"]     # 8 padded worlds, 2 per device
+
+
+SIM_POSITION_ATOL = 1e-5
+"""Rope dataset positions, sharded MJX generation vs one device, metres: the same per-world
+kernels; only the contact buffer is split (each device its own), so no cross-world effect."""
+
+
+def test_sharded_dataset_generation_matches_one_device(sharded_results):
+    arrays, facts = load_results(sharded_results, "simulate")
+    assert facts["mesh_size"] == SIMULATED_DEVICES
+    assert any(f"over {SIMULATED_DEVICES} devices" in line for line in facts["log"])   # the sharded program ran
+    assert facts["rejected"][0] == facts["rejected"][1]
+    np.testing.assert_array_equal(arrays["sharded_split"], arrays["single_split"])
+    x = arrays["sharded_positions"]
+    assert x.shape == (6, 40, 3) and np.all(np.isfinite(x))
+    assert np.max(np.abs(x - x.mean(axis=1, keepdims=True))) > 0.1                    # a real rope
+    np.testing.assert_allclose(x, arrays["single_positions"], atol=SIM_POSITION_ATOL, rtol=0)

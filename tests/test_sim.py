@@ -233,8 +233,12 @@ def test_spare_attempts_give_the_one_at_a_time_result(monkeypatch):
         return x, codes, np.full(len(codes), 7)
 
     class FakeRunner:
-        def __init__(self, scene, batch_size, log=None):
-            pass
+        def __init__(self, scene, batch_size, log=None, mesh=None):
+            self.batch_size = batch_size
+
+        def capacity(self, n):
+            full, rest = divmod(n, self.batch_size)
+            return full * self.batch_size + (backend_mjx.bucket_size(rest, self.batch_size) if rest else 0)
 
         def run(self, params, progress=None):
             n = len(params.qpos0)

@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     p.add_argument("--batch-worlds", "--batch-size", dest="batch_worlds", type=int, default=1024,
                    help="MJX worlds per compiled batch (default 1024; smaller batches are rounded "
                    "up to a power of two and filled with spare attempts)")
+    p.add_argument("--devices", default="auto",
+                   help="MJX: devices to split each world batch over, 'auto' (every device JAX sees) or "
+                   "a count; one device runs the plain program (default auto)")
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--out", required=True, help="output .npz path")
     p.set_defaults(func=run)
@@ -44,18 +47,24 @@ def run(args: argparse.Namespace) -> int:
 
     from jaxtouch.data import save_dataset
     from jaxtouch.sim import SimReport, SimulationError, simulate
+    from jaxtouch.sim.core import resolve_backend
 
     if not 0.0 <= args.test_fraction < 1.0:
         raise SimulationError(f"--test-fraction must be in [0, 1), got {args.test_fraction}")
     if args.workers is not None and args.workers < 1:
         raise SimulationError(f"--workers must be at least 1, got {args.workers}")
     lo, hi = args.slots if args.slots is not None else (0, args.n)
+    mesh = None
+    if resolve_backend(args.backend) == "mjx":
+        from jaxtouch import sharding
+
+        mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
     report = SimReport()
     with tqdm(total=max(hi - lo, 0), desc=f"simulate {args.object}", unit="world", file=sys.stderr) as bar:
         dataset = simulate(
             args.object, args.n, args.seed, args.backend, slots=args.slots, workers=args.workers,
             batch_size=args.batch_worlds, test_fraction=args.test_fraction, progress=bar.update,
-            report=report, log=lambda line: tqdm.write(line, file=sys.stderr),
+            report=report, log=lambda line: tqdm.write(line, file=sys.stderr), mesh=mesh,
         )
     path = save_dataset(dataset, args.out)
     print(f"wrote {path}: {len(dataset)} {args.object} configurations {lo}:{hi} of {args.n} "

@@ -34,13 +34,16 @@ def register(subparsers) -> None:
     p.add_argument("--checkpoint-every", type=int, default=None, help="steps between resumable saves (default 500)")
     p.add_argument("--stop-after", type=int, default=None,
                    help="stop after this many total steps and keep the resumable state (time-sliced jobs)")
+    p.add_argument("--devices", default="auto",
+                   help="devices to split each member's batch over (data parallel), 'auto' (every "
+                   "device JAX sees) or a count; one device runs the plain program (default auto)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from jaxtouch import data
+    from jaxtouch import data, sharding
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig, train
@@ -52,6 +55,7 @@ def run(args) -> int:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
     source = args.data if args.data is not None else data.dataset_path(args.object)
     dataset = data.load_dataset(source)
     if dataset.object != args.object:
@@ -64,7 +68,7 @@ def run(args) -> int:
         "checkpoint_every": args.checkpoint_every}.items() if v is not None}
     train_config = TrainConfig(steps=args.steps, members=args.members, seed=args.seed, **overrides)
     estimator = train(dataset, model_config, train_config, args.out, progress=not args.no_progress,
-                      data_source=str(source), stop_after=args.stop_after)
+                      data_source=str(source), stop_after=args.stop_after, mesh=mesh)
     if estimator is None:
         print(f"stopped after {args.stop_after} steps; rerun the same command to resume")
         return 0

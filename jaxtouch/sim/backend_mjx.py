@@ -21,6 +21,14 @@ rest of the batch runs. The host runs the compiled scan in
 segments of `segment_chunks` chunks so it can report progress and stop as soon as every world
 of the batch is finished; the segment function is compiled once per batch size.
 
+Several devices (`mesh` with more than one device, `jaxtouch.sharding.make_mesh`): the world
+batch is split over the devices with `sharding.shard_worlds` (`jax.shard_map`), each device
+runs the same compiled segment on its own worlds with its own contact buffer, and no device
+talks to another until the host reads the outcome codes. Batches are rounded up to a multiple
+of the device count (the extra worlds are further attempts). One device runs the plain code.
+Several hosts: give each host its own `--slots` piece and join them with `merge-datasets` (a
+piece depends only on its slots), which needs no cross-host communication at all.
+
 MJX-warp allocates contacts for all worlds in one buffer (`naconmax` is a total), so the
 buffer is `batch * cfg.naconmax`; `njmax` is per world. MuJoCo Warp ORs overflow bits into a
 per-world `overflow` mask and drops contacts silently, so every set buffer bit rejects the world.
@@ -37,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtouch import sharding
 from jaxtouch.sim import status
 from jaxtouch.sim.forces import grab_velocity
 from jaxtouch.sim.scenes import Scene, obstacle_fields
@@ -105,9 +114,12 @@ class MjxRunner:
       batch_size: the most worlds per compiled batch.
       segment_chunks: control chunks per compiled call between host progress checks.
       log: optional callable(str) for one line per batch and segment (e.g. print).
+      mesh: devices to split every world batch over (`jaxtouch.sharding.make_mesh`); None
+        or a one-device mesh runs the plain single-device program.
     """
 
-    def __init__(self, scene: Scene, batch_size: int = 256, segment_chunks: int = 25, log=None):
+    def __init__(self, scene: Scene, batch_size: int = 256, segment_chunks: int = 25, log=None,
+                 mesh: jax.sharding.Mesh | None = None):
         import warp
 
         # No init banner or per-module load lines on stdout (the CLI's stdout is its summary);
@@ -132,8 +144,26 @@ class MjxRunner:
         self._templates: dict[int, object] = {}
         geoms = np.asarray(scene.obstacle_geoms)
         self._geoms = geoms
-        self._init = jax.jit(self._init_batch)
-        self._advance = jax.jit(self._advance_segment, static_argnames=("length",), donate_argnums=(1,))
+        self.mesh = mesh if sharding.is_sharded(mesh) else None
+        self.devices = 1 if self.mesh is None else self.mesh.size
+        if self.mesh is None:
+            self._init = jax.jit(self._init_batch)
+            self._advance = jax.jit(self._advance_segment, static_argnames=("length",), donate_argnums=(1,))
+        else:
+            # Each device: the unpartitioned init / segment on its local worlds (Warp FFI calls
+            # cannot be partitioned by XLA); the template and the chunk index are replicated.
+            self._init = jax.jit(sharding.shard_worlds(self._init_batch, self.mesh, in_axes=(None, 0)))
+            self._advance = jax.jit(self._advance_sharded, static_argnames=("length",), donate_argnums=(1,))
+
+    def capacity(self, n: int) -> int:
+        """Worlds one call of `run` simulates for n pending worlds: whole batches, the last of a
+        bucketed size, every batch a multiple of the device count."""
+        full, rest = divmod(n, self.batch_size)
+        return full * self._batch_worlds(self.batch_size) + (self._batch_worlds(rest) if rest else 0)
+
+    def _batch_worlds(self, n: int) -> int:
+        """The compiled size of a batch holding n (<= batch_size) worlds."""
+        return sharding.padded_size(bucket_size(n, self.batch_size), self.devices)
 
     # ---- compiled pieces -------------------------------------------------------------
 
@@ -227,13 +257,19 @@ class MjxRunner:
         state, _ = jax.lax.scan(body, state, chunk0 + jnp.arange(length, dtype=jnp.int32))
         return state
 
+    def _advance_sharded(self, params, state: BatchState, chunk0, length: int) -> BatchState:
+        segment = functools.partial(self._advance_segment, length=length)
+        return sharding.shard_worlds(segment, self.mesh, in_axes=(0, 0, None))(params, state, chunk0)
+
     # ---- host loop -------------------------------------------------------------------
 
     def _template(self, batch: int):
-        """A single-world Data whose contact buffer holds `batch` worlds' contacts."""
+        """A single-world Data whose contact buffer holds one device's share of `batch` worlds."""
         if batch not in self._templates:
-            self._templates[batch] = self._mjx.make_data(
-                self._mj_model, impl="warp", naconmax=batch * self.cfg.naconmax, njmax=self.cfg.njmax)
+            local = batch // self.devices
+            template = self._mjx.make_data(
+                self._mj_model, impl="warp", naconmax=local * self.cfg.naconmax, njmax=self.cfg.njmax)
+            self._templates[batch] = template if self.mesh is None else sharding.replicate(template, self.mesh)
         return self._templates[batch]
 
     def run_batch(self, params, progress=None, label: str = ""):
@@ -244,11 +280,16 @@ class MjxRunner:
         """
         cfg = self.cfg
         b = int(params.qpos0.shape[0])
+        if b % self.devices:
+            raise ValueError(f"a batch of {b} worlds does not split over {self.devices} devices")
         params = jax.tree_util.tree_map(jnp.asarray, params)
         params = params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
             "qpos0", "obstacle_pos", "obstacle_size", "weights", "t0", "duration", "displacement", "lift", "press")})
+        if self.mesh is not None:
+            params = sharding.shard_batch(params, self.mesh)
         if self.log is not None and b not in self._templates:
-            self.log(f"{label}compiling for {b} worlds (Warp kernels on first use: ~1 min on a CPU, "
+            where = "" if self.mesh is None else f" over {self.devices} devices"
+            self.log(f"{label}compiling for {b} worlds{where} (Warp kernels on first use: ~1 min on a CPU, "
                      f"~4 min on a cold GPU, then cached in ~/.cache/warp)")
         state = self._init(self._template(b), params)
         done_before = 0
@@ -292,7 +333,7 @@ class MjxRunner:
         n_batches = max(1, math.ceil(n / self.batch_size))
         for i in range(n_batches):
             lo, hi = i * self.batch_size, min(n, (i + 1) * self.batch_size)
-            size = bucket_size(hi - lo, self.batch_size)
+            size = self._batch_worlds(hi - lo)
             # Pad with copies of the batch's first world; their results are dropped.
             index = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
             part = jax.tree_util.tree_map(lambda a: a[index], params)

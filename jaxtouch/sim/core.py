@@ -106,6 +106,7 @@ def simulate(
     progress=None,
     report: SimReport | None = None,
     log=None,
+    mesh=None,
 ) -> Dataset:
     """Simulate n settled configurations of an object (or the slots [a, b) of them).
 
@@ -126,6 +127,9 @@ def simulate(
       progress: optional callable(k) told each time k worlds finish (accepted or not).
       report: optional SimReport filled with rejection counts.
       log: optional callable(str) for per-batch progress lines of the MJX backend.
+      mesh: MJX backend: devices to split each world batch over (`jaxtouch.sharding.make_mesh`);
+        None or one device runs the plain single-device program. The result does not depend
+        on it beyond float noise (each world's kernels are the same on every device).
 
     Returns:
       The dataset; its `n_rejected` counts replaced worlds.
@@ -153,19 +157,15 @@ def simulate(
     pending = np.arange(m)
     chunks_used = np.zeros(m, np.int64)
     if backend == "mjx":
-        from jaxtouch.sim.backend_mjx import MjxRunner, bucket_size
+        from jaxtouch.sim.backend_mjx import MjxRunner
 
-        runner = MjxRunner(scene, batch_size, log=log)
+        runner = MjxRunner(scene, batch_size, log=log, mesh=mesh)
     while pending.size:
         if int(attempts[pending].max()) >= cfg.max_attempts:
             raise SimulationError(
                 f"{object_name}: a configuration failed {cfg.max_attempts} times in a row "
                 f"({dict(report.reasons)}); the simulation parameters are unstable")
-        if backend == "mjx":
-            full, rest_n = divmod(pending.size, batch_size)
-            capacity = full * batch_size + (bucket_size(rest_n, batch_size) if rest_n else 0)
-        else:
-            capacity = pending.size
+        capacity = runner.capacity(pending.size) if backend == "mjx" else pending.size
         run_slots, run_attempts = _plan_attempts(pending, attempts, capacity)
         params = sample_worlds(cfg, rest, seed, lo + run_slots, run_attempts)
         if backend == "c":
