@@ -56,6 +56,7 @@ def run(args) -> int:
     import jax
     import numpy as np
 
+    from jaxtouch.cli._checks import require_positive
     from jaxtouch import baselines, data, estimator, policies
     from jaxtouch.fileio import atomic_path
     from jaxtouch.metrics import percent_reduction
@@ -66,10 +67,7 @@ def run(args) -> int:
     names = policies.parse_names(args.policies)
     initial = spec.initial_touches if args.initial is None else args.initial
     check_budget(spec, args.budget, initial)
-    for name in ("seeds", "rollout_batch_size", "oracle_rollout_batch_size", "oracle_batch_size"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    require_positive(args, "seeds", "rollout_batch_size", "oracle_rollout_batch_size", "oracle_batch_size")
     if args.n_configs < 0:
         raise JaxtouchError(f"--n-configs must be >= 0 (0: all), got {args.n_configs}")
 

@@ -44,17 +44,14 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from jaxtouch import data, sharding
+    from jaxtouch.cli._checks import refuse_existing, require_positive
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig, train
 
     spec = get_object(args.object)
-    if args.out.exists() and not args.overwrite:
-        raise JaxtouchError(f"{args.out} exists; pass --overwrite to replace it")
-    for name in ("members", "steps", "batch_size", "width", "log_every", "checkpoint_every"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    refuse_existing(args.out, args.overwrite)
+    require_positive(args, "members", "steps", "batch_size", "width", "log_every", "checkpoint_every")
     mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
     source = args.data if args.data is not None else data.dataset_path(args.object)
     dataset = data.load_dataset(source)

@@ -43,24 +43,18 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _positive(name: str, value) -> None:
-    if value is not None and value < 1:
-        raise JaxtouchError(f"--{name} must be at least 1, got {value}")
-
-
 def run(args) -> int:
     import time
 
     import jax
 
     from jaxtouch import acquisition, data, estimator
+    from jaxtouch.cli._checks import refuse_existing, require_positive
     from jaxtouch.objects import get_object
 
     spec = get_object(args.object)
-    if args.out.exists() and not args.overwrite:
-        raise JaxtouchError(f"{args.out} exists; pass --overwrite to replace it")
-    for name in ("rounds", "configs", "steps", "budget", "oracle_batch_size", "rollout_batch_size"):
-        _positive(name.replace("_", "-"), getattr(args, name))
+    refuse_existing(args.out, args.overwrite)
+    require_positive(args, "rounds", "configs", "steps", "budget", "oracle_batch_size", "rollout_batch_size")
     if args.epsilon is not None and not 0.0 <= args.epsilon <= 1.0:
         raise JaxtouchError(f"--epsilon must be in [0, 1], got {args.epsilon}")
     try:

@@ -35,6 +35,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from jaxtouch import data, vision
+    from jaxtouch.cli._checks import refuse_existing, require_positive
     from jaxtouch.errors import JaxtouchError
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
@@ -42,12 +43,8 @@ def run(args) -> int:
     from jaxtouch.vision_train import train_vision
 
     spec = get_object(args.object)
-    if args.out.exists() and not args.overwrite:
-        raise JaxtouchError(f"{args.out} exists; pass --overwrite to replace it")
-    for name in ("members", "steps", "points", "width", "batch_size"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    refuse_existing(args.out, args.overwrite)
+    require_positive(args, "members", "steps", "points", "width", "batch_size")
     source = args.data if args.data is not None else data.dataset_path(args.object)
     dataset = data.load_dataset(source)
     if dataset.object != args.object:

@@ -14,4 +14,5 @@ for o in ${OBJECTS:-cloth softbody}; do
       --out "$W/ckpt/$o/acquisition" --seed 0 ${ACQ_ARGS:-} ) >> "$OUT/acq.log" 2>&1
   stamp "rc=$?" >> "$OUT/acq.log"
   [[ -d $W/ckpt/$o/acquisition ]] && tar -czf "$OUT/acq_$o.tgz" -C "$W/ckpt" "$o/acquisition"
+  tail -3 "$OUT/acq.log"
 done

@@ -7,7 +7,7 @@ source scripts/gpu/env.sh
 end=$((SECONDS + ${BUDGET_S:-540}))
 { nvidia-smi --query-gpu=name,memory.total --format=csv
   python3 -c "import jax, mujoco, warp; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'warp', warp.__version__, jax.devices())"
-  nproc; } > "$OUT/gpu.txt" 2>&1
+  nproc; } > "$OUT/cloth_mjx.log" 2>&1
 mkdir -p "$W/data"
 ( cd "$W/data" && for a in 100 200 300 400 500 600 700 800 900; do
     (( SECONDS < end - 30 )) || break
@@ -16,7 +16,7 @@ mkdir -p "$W/data"
     tar -czf "$OUT/cloth_c.tgz" cloth_c_*.npz cloth_c_*.log
   done ) &
 cpid=$!
-stamp "mjx start" > "$OUT/cloth_mjx.log"
+stamp "mjx start" >> "$OUT/cloth_mjx.log"
 ( time timeout $((end - 20 - SECONDS)) python3 -m jaxtouch simulate --object cloth --n 1000 --seed 0 --backend mjx \
     --batch-worlds ${CLOTH_BATCH:-1024} --out "$W/data/cloth.npz" ) >> "$OUT/cloth_mjx.log" 2>&1
 stamp "mjx rc=$?" >> "$OUT/cloth_mjx.log"
@@ -26,6 +26,6 @@ if [[ -f $W/data/cloth.npz ]]; then
   BUDGET_S=$((end - 15 - SECONDS)) bash scripts/gpu/bench.sh
 fi
 if [[ -d $WARP_CACHE_PATH ]]; then tar -czf /tmp/warpcache.tgz -C /tmp warpcache
-  (( $(stat -c %s /tmp/warpcache.tgz) < 16000000 )) && cp /tmp/warpcache.tgz "$OUT/"; du -sh /tmp/warpcache /tmp/warpcache.tgz >> "$OUT/gpu.txt"; fi
+  (( $(stat -c %s /tmp/warpcache.tgz) < 16000000 )) && cp /tmp/warpcache.tgz "$OUT/"; du -sh /tmp/warpcache /tmp/warpcache.tgz >> "$OUT/cloth_mjx.log"; fi
 wait $cpid
 ls -la "$OUT"
