@@ -158,6 +158,22 @@ class AttentionBlock(nn.Module):
         return x + nn.Dense(self.width)(h)
 
 
+
+def attend(module: nn.Module, cfg, queries, tokens, mask):
+    """Self-attention over [null token, tokens], then every query cross-attends to the result.
+
+    Call it inside `module`'s compact `__call__`: it makes the parameters there, as
+    `null_token`, `self_attention` and `cross_attention` (the null token lets a query attend
+    to nothing when there are no touches). Shared by the touch and the vision+touch models.
+    """
+    null = module.param("null_token", nn.initializers.normal(0.02), (1, cfg.width))
+    context = jnp.concatenate([null, tokens], axis=0)
+    context_mask = jnp.concatenate([jnp.ones((1,), bool), mask])
+    context = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="self_attention")(
+        context, context, context_mask)
+    return AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="cross_attention")(
+        queries, context, context_mask)
+
 class TouchEstimator(nn.Module):
     """Touches + query grid -> (N, 3) vertex positions, for ONE configuration (vmap to batch)."""
 
@@ -182,14 +198,7 @@ class TouchEstimator(nn.Module):
         queries = MLP(cfg.width, cfg.token_depth, name="query_mlp")(embed_grid(query_grid))
 
         if cfg.arch == "xattn":
-            null = self.param("null_token", nn.initializers.normal(0.02), (1, cfg.width))
-            context = jnp.concatenate([null, tokens], axis=0)
-            context_mask = jnp.concatenate([jnp.ones((1,), bool), mask])
-            context = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="self_attention")(
-                context, context, context_mask)
-            attended = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="cross_attention")(
-                queries, context, context_mask)
-            features = nn.LayerNorm()(attended)
+            features = nn.LayerNorm()(attend(self, cfg, queries, tokens, mask))
         else:
             pooled = jnp.sum(tokens * weights[:, None], axis=0) / jnp.maximum(count, 1.0)
             # The touch count tells the decoder how much the pooled summary can be trusted.

@@ -376,42 +376,16 @@ def train(
     start = int(state.step)
     end = train_config.steps if stop_after is None else min(train_config.steps, max(stop_after, start))
 
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    def val_row(step, losses, params):
+        val = np.asarray(val_fn(params))
+        return {"step": step, "train_loss": float(np.mean(losses)), "val_error": float(np.mean(val)),
+                **{f"val_error_k{b}": float(v) for b, v in zip(budgets, val)}}
 
-        bar = tqdm(total=train_config.steps, initial=start, desc=f"train {spec.name}/{model_config.arch}",
-                   unit="step", dynamic_ncols=True)
-    t0 = time.perf_counter()
-    last_saved = start
-    try:
-        step = start
-        while step < end:
-            length = min(train_config.log_every - step % train_config.log_every, end - step)
-            state, losses = chunk_fn(state, data_key, fit_positions, length=length)
-            step += length
-            val = np.asarray(val_fn(state.params))
-            row = {"step": step, "train_loss": float(np.mean(losses)), "val_error": float(np.mean(val)),
-                   **{f"val_error_k{b}": float(v) for b, v in zip(budgets, val)}}
-            if not np.isfinite(row["train_loss"]):
-                raise FloatingPointError(f"training diverged at step {step} (loss {row['train_loss']})")
-            rows.append(row)
-            if on_chunk is not None:
-                on_chunk(row)
-            if bar is not None:
-                bar.update(length)
-                bar.set_postfix(loss=f"{row['train_loss']:.4f}", val=f"{row['val_error']:.4f}")
-            if step - last_saved >= train_config.checkpoint_every and step < train_config.steps:
-                _save_state(work, state, rows, identity, wall_before + time.perf_counter() - t0)
-                last_saved = step
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = wall_before + time.perf_counter() - t0
-
+    state, rows, wall = run_chunks(
+        chunk_fn, (data_key, fit_positions), val_row, state, rows, train_config=train_config, end=end,
+        work=work, identity=identity, wall_before=wall_before,
+        desc=f"train {spec.name}/{model_config.arch}" if progress else None, on_chunk=on_chunk)
     if int(state.step) < train_config.steps:
-        if int(state.step) > last_saved:
-            _save_state(work, state, rows, identity, wall)
         return None
 
     metadata = {
@@ -436,6 +410,52 @@ def train(
     return Estimator(spec=spec, ensemble=ensemble, params=params, model_config=model_config,
                      train_config=train_config, metadata=metadata, path=out_dir)
 
+
+
+def run_chunks(chunk_fn, chunk_args, val_row, state, rows: list, *, train_config, end: int, work: Path,
+               identity: dict, wall_before: float, desc: str | None = None, on_chunk=None):
+    """The chunked training loop shared by `train` and `jaxtouch.vision_train.train_vision`.
+
+    Runs `chunk_fn(state, *chunk_args, length=n)` (one compiled `lax.scan` of n steps) up to
+    step `end`, in chunks that end on multiples of `train_config.log_every`; after each chunk
+    `val_row(step, losses, params)` gives the metrics row (appended to `rows`, passed to
+    `on_chunk`). Saves the resumable state in `work` every `checkpoint_every` steps and when it
+    stops before `train_config.steps`. A non-finite loss raises FloatingPointError.
+    `desc` shows a tqdm bar with that title. Returns (state, rows, wall seconds so far).
+    """
+    start = int(state.step)
+    bar = None
+    if desc is not None:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=train_config.steps, initial=start, desc=desc, unit="step", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    last_saved = start
+    try:
+        step = start
+        while step < end:
+            length = min(train_config.log_every - step % train_config.log_every, end - step)
+            state, losses = chunk_fn(state, *chunk_args, length=length)
+            step += length
+            row = val_row(step, losses, state.params)
+            if not np.isfinite(row["train_loss"]):
+                raise FloatingPointError(f"training diverged at step {step} (loss {row['train_loss']})")
+            rows.append(row)
+            if on_chunk is not None:
+                on_chunk(row)
+            if bar is not None:
+                bar.update(length)
+                bar.set_postfix(loss=f"{row['train_loss']:.4f}", val=f"{row['val_error']:.4f}")
+            if step - last_saved >= train_config.checkpoint_every and step < train_config.steps:
+                _save_state(work, state, rows, identity, wall_before + time.perf_counter() - t0)
+                last_saved = step
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = wall_before + time.perf_counter() - t0
+    if int(state.step) < train_config.steps and int(state.step) > last_saved:
+        _save_state(work, state, rows, identity, wall)
+    return state, rows, wall
 
 def _save_state(work: Path, state: TrainState, rows, identity: dict, wall: float) -> None:
     config = {"kind": "training_state", **identity, "steps_done": int(state.step), "wall_time_s": wall, "rows": rows}

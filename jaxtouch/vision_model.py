@@ -37,7 +37,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch.ensemble import belief_from_predictions
 from jaxtouch.errors import JaxtouchError
-from jaxtouch.model import MLP, AttentionBlock, ModelConfig, _grid_features, grid_coords
+from jaxtouch.model import MLP, ModelConfig, _grid_features, attend, grid_coords
 from jaxtouch.types import Belief, GridCoords, Touches
 from jaxtouch.vision import VisionPoints
 
@@ -65,13 +65,7 @@ class VisionTouchEstimator(nn.Module):
         tokens = MLP(cfg.width, cfg.token_depth, name="token_mlp")(jnp.concatenate([relative, grid_part, flag], -1))
         queries = MLP(cfg.width, cfg.token_depth, name="query_mlp")(embed_grid(query_grid))
 
-        null = self.param("null_token", nn.initializers.normal(0.02), (1, cfg.width))
-        context = jnp.concatenate([null, tokens], axis=0)
-        context_mask = jnp.concatenate([jnp.ones((1,), bool), mask])
-        context = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="self_attention")(
-            context, context, context_mask)
-        attended = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="cross_attention")(
-            queries, context, context_mask)
+        attended = attend(self, cfg, queries, tokens, mask)
         offsets = MLP(cfg.width, cfg.decoder_depth, out=3, name="decoder")(nn.LayerNorm()(attended))
         return centre + cfg.position_scale * offsets
 

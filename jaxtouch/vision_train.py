@@ -26,7 +26,6 @@ import functools
 import io
 import os
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +42,7 @@ from jaxtouch.model import ModelConfig
 from jaxtouch.objects import ObjectSpec, get_object
 from jaxtouch.touch import random_touches
 from jaxtouch.train import (
-    TrainConfig, Trainer, _resume_or_init, _save_state, _work_dir, dataset_hash, euclidean_loss, split_validation,
+    TrainConfig, Trainer, _resume_or_init, _work_dir, dataset_hash, euclidean_loss, run_chunks, split_validation,
 )
 from jaxtouch.vision import CameraConfig, VisionData, VisionPoints, observe
 from jaxtouch.vision_model import VisionEnsemble
@@ -229,41 +228,18 @@ def train_vision(
     state, rows, wall_before = _resume_or_init(work, trainer, root, identity)
     start = int(state.step)
     end = train_config.steps if stop_after is None else min(train_config.steps, max(stop_after, start))
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    def val_row(step, losses, params):
+        val = np.asarray(val_fn(params))                  # (2, budgets)
+        return {"step": step, "train_loss": float(np.mean(losses)), "val_error": float(val[0].mean()),
+                "val_occluded_error": float(val[1].mean()),
+                **{f"val_error_k{b}": float(v) for b, v in zip(budgets, val[0])},
+                **{f"val_occluded_k{b}": float(v) for b, v in zip(budgets, val[1])}}
 
-        bar = tqdm(total=train_config.steps, initial=start, desc=f"train {spec.name}/vision", unit="step",
-                   dynamic_ncols=True)
-    t0 = time.perf_counter()
-    last_saved = start
-    try:
-        step = start
-        while step < end:
-            length = min(train_config.log_every - step % train_config.log_every, end - step)
-            state, losses = chunk_fn(state, data_key, fit_data, length=length)
-            step += length
-            val = np.asarray(val_fn(state.params))                  # (2, budgets)
-            row = {"step": step, "train_loss": float(np.mean(losses)), "val_error": float(val[0].mean()),
-                   "val_occluded_error": float(val[1].mean()),
-                   **{f"val_error_k{b}": float(v) for b, v in zip(budgets, val[0])},
-                   **{f"val_occluded_k{b}": float(v) for b, v in zip(budgets, val[1])}}
-            if not np.isfinite(row["train_loss"]):
-                raise FloatingPointError(f"training diverged at step {step} (loss {row['train_loss']})")
-            rows.append(row)
-            if bar is not None:
-                bar.update(length)
-                bar.set_postfix(loss=f"{row['train_loss']:.4f}", val=f"{row['val_error']:.4f}")
-            if step - last_saved >= train_config.checkpoint_every and step < train_config.steps:
-                _save_state(work, state, rows, identity, wall_before + time.perf_counter() - t0)
-                last_saved = step
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = wall_before + time.perf_counter() - t0
+    state, rows, wall = run_chunks(
+        chunk_fn, (data_key, fit_data), val_row, state, rows, train_config=train_config, end=end,
+        work=work, identity=identity, wall_before=wall_before,
+        desc=f"train {spec.name}/vision" if progress else None)
     if int(state.step) < train_config.steps:
-        if int(state.step) > last_saved:
-            _save_state(work, state, rows, identity, wall)
         return None
 
     last = rows[-1] if rows else None

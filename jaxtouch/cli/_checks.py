@@ -23,3 +23,14 @@ def refuse_existing(out: Path, overwrite: bool) -> None:
     """An existing output is replaced only with --overwrite."""
     if Path(out).exists() and not overwrite:
         raise JaxtouchError(f"{out} exists; pass --overwrite to replace it")
+
+
+def object_dataset(args):
+    """(path, Dataset) of `--data` (default: the shipped data/<object>.npz), which must hold `--object`."""
+    from jaxtouch import data
+
+    source = args.data if args.data is not None else data.dataset_path(args.object)
+    dataset = data.load_dataset(source)
+    if dataset.object != args.object:
+        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+    return source, dataset

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from jaxtouch.errors import JaxtouchError
 
 
 def register(subparsers) -> None:
@@ -43,8 +42,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from jaxtouch import data, sharding
-    from jaxtouch.cli._checks import refuse_existing, require_positive
+    from jaxtouch import sharding
+    from jaxtouch.cli._checks import object_dataset, refuse_existing, require_positive
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig, train
@@ -53,10 +52,7 @@ def run(args) -> int:
     refuse_existing(args.out, args.overwrite)
     require_positive(args, "members", "steps", "batch_size", "width", "log_every", "checkpoint_every")
     mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
-    source = args.data if args.data is not None else data.dataset_path(args.object)
-    dataset = data.load_dataset(source)
-    if dataset.object != args.object:
-        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+    source, dataset = object_dataset(args)
 
     model_kwargs = {"width": args.width} if args.width is not None else {}
     model_config = ModelConfig(grid_shape=spec.grid_shape, arch=args.arch, **model_kwargs)

@@ -34,9 +34,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from jaxtouch import data, vision
-    from jaxtouch.cli._checks import refuse_existing, require_positive
-    from jaxtouch.errors import JaxtouchError
+    from jaxtouch import vision
+    from jaxtouch.cli._checks import object_dataset, refuse_existing, require_positive
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig
@@ -45,10 +44,7 @@ def run(args) -> int:
     spec = get_object(args.object)
     refuse_existing(args.out, args.overwrite)
     require_positive(args, "members", "steps", "points", "width", "batch_size")
-    source = args.data if args.data is not None else data.dataset_path(args.object)
-    dataset = data.load_dataset(source)
-    if dataset.object != args.object:
-        raise JaxtouchError(f"{source} holds {dataset.object!r} configurations, not {args.object!r}")
+    source, dataset = object_dataset(args)
     cache = args.vision if args.vision is not None else vision.vision_path(args.object)
     if cache.is_file():
         rendered = vision.load_vision(cache, dataset)
