@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # GPU stage: the learned acquisition of cloth and soft body, each trained on its own EER oracle
 # with its own default-settings estimator ($W/ckpt/<object>/xattn from train_default.sh, else
-# the carried ckpt/<object>/xattn), default schedule unless ACQ_ARGS says otherwise.
+# the shipped checkpoints/<object>/xattn), default schedule unless ACQ_ARGS says otherwise.
 source scripts/gpu/env.sh
 end=$((SECONDS + ${BUDGET_S:-520}))
 for o in ${OBJECTS:-cloth softbody}; do
   d=data/$o.npz; [[ -f $W/data/$o.npz ]] && d=$W/data/$o.npz
-  e=$W/ckpt/$o/xattn; [[ -d $e ]] || e=ckpt/$o/xattn
+  e=$W/ckpt/$o/xattn; [[ -d $e ]] || e=checkpoints/$o/xattn
   [[ -d $W/ckpt/$o/acquisition ]] && continue
   (( end - SECONDS > 60 )) || { stamp "no time for $o" >> "$OUT/acq.log"; break; }
   stamp "train-policy $o with $e on $d" >> "$OUT/acq.log"
