@@ -57,6 +57,25 @@ def test_c_backend_steps_each_object(name):
     assert np.max(np.linalg.norm(x - start, axis=-1)) > 0.01   # it moved (fell, was pushed)
 
 
+def test_c_arena_exhaustion_rejects_the_world_and_replaces_it(monkeypatch):
+    """A world whose contacts exhaust C MuJoCo's arena (mj_step raises FatalError, seen on
+    cloth with ~18,000 contacts) is rejected as an overflow and re-sampled; the run goes on."""
+    real_step = mujoco.mj_step
+    calls = {"n": 0}
+
+    def step(m, d, nstep=1):
+        calls["n"] += 1
+        if calls["n"] == 3:                      # the first world, third chunk
+            raise mujoco.FatalError("mj_stackAlloc: out of memory, stack overflow at PrimalAllocate")
+        return real_step(m, d, nstep=nstep)
+
+    monkeypatch.setattr(mujoco, "mj_step", step)
+    ds = simulate("rope", 2, seed=11, backend="c", workers=1)
+    assert ds.n_rejected == 1
+    assert ds.sim_params["rejected_by_reason"] == {"overflow": 1}
+    assert ds.positions.shape == (2, 40, 3) and np.all(np.isfinite(ds.positions))
+
+
 def test_rope_settles_slow_finite_and_deterministic():
     ds = simulate("rope", 2, seed=11, backend="c", workers=1)
     cfg = get_sim_config("rope")

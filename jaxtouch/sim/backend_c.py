@@ -54,7 +54,14 @@ def run_world(m, d, scene: Scene, params, record_every: int = 0):
         t = chunk * cfg.chunk_time
         if chunk < cfg.crumple_chunks:
             d.qvel[:] = grab_velocity(params, t, d.qvel)
-        mujoco.mj_step(m, d, nstep=cfg.chunk_steps)
+        try:
+            mujoco.mj_step(m, d, nstep=cfg.chunk_steps)
+        except mujoco.FatalError:
+            # The arena (contacts + constraints) ran out: a world with thousands of contacts,
+            # i.e. a buffer overflow by another name. Reject it like one; the next world
+            # starts from mj_resetData, so the pair stays usable.
+            code = status.OVERFLOW
+            break
         x = d.flexvert_xpos
         if record_every and chunk % record_every == 0:
             trajectory.append(np.array(x))

@@ -7,7 +7,7 @@ UNSTABLE = 1
 ESCAPED = 2
 """A vertex left the scene bounds (through the floor, off the edge, or flung upwards)."""
 OVERFLOW = 3
-"""A contact or constraint buffer overflowed, so contacts were silently dropped."""
+"""A contact or constraint buffer overflowed (contacts silently dropped), or C MuJoCo ran out of arena."""
 UNSETTLED = 4
 """Still moving at the step limit."""
 
