@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # GPU stage: the full cloth dataset (n = 1000, seed 0) on MJX-warp, with C MuJoCo pieces of the
-# same n on the host's other cores as a fallback (slots 100.., joinable with data/cloth.npz's 0:100).
+# same n on the host's other cores as a fallback (slots 500.., joinable with data/cloth.npz's 0:500).
 # Everything lands in $OUT before BUDGET_S seconds (default 540): logs are plain files, never
 # pipes (a pipe buffers and loses its output when the call is stopped).
 source scripts/gpu/env.sh
@@ -9,7 +9,7 @@ end=$((SECONDS + ${BUDGET_S:-540}))
   python3 -c "import jax, mujoco, warp; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'warp', warp.__version__, jax.devices())"
   nproc; } > "$OUT/cloth_mjx.log" 2>&1
 mkdir -p "$W/data"
-( cd "$W/data" && for a in 100 200 300 400 500 600 700 800 900; do
+( cd "$W/data" && for a in 500 600 700 800 900; do
     (( SECONDS < end - 30 )) || break
     timeout $((end - 30 - SECONDS)) python3 -m jaxtouch simulate --object cloth --n 1000 --seed 0 --backend c \
       --workers ${C_WORKERS:-13} --slots $a:$((a + 100)) --out "cloth_c_$a.npz" > "cloth_c_$a.log" 2>&1 || break
