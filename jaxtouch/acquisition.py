@@ -265,6 +265,7 @@ def train(
     train_config: TrainConfig,
     key: PRNGKeyArray,
     log: Callable[[str], None] | None = print,
+    on_round: Callable[[int, Any, dict], None] | None = None,
 ):
     """Train the acquisition by regression onto oracle targets from rounds of eps-greedy rollouts.
 
@@ -285,6 +286,8 @@ def train(
       train_config: the schedule.
       key: PRNG key.
       log: called with one line of progress per round (None: silent).
+      on_round: called as `on_round(rounds_done, params, history)` after each round's fit,
+        e.g. to snapshot the policy so far (time-limited jobs keep the completed rounds).
 
     Returns:
       (params, history): history is a dict of per-step losses (`loss`, `mse`, `rank`,
@@ -349,6 +352,8 @@ def train(
                 f"loss {stats[:10, 0].mean():.3f} -> {stats[-10:, 0].mean():.3f}, "
                 f"{history['seconds'][-1]:.1f}s"
             )
+        if on_round is not None:
+            on_round(r + 1, params, history)
     return params, history
 
 

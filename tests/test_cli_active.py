@@ -70,3 +70,29 @@ def test_evaluate_bad_input_is_one_line_exit_2(files, capsys, extra, message):
     err = capsys.readouterr().err
     assert err.startswith("jaxtouch: error: ") and message in err and err.count("\n") == 1
     assert not (files / "bad.json").exists()
+
+
+def test_train_policy_snapshot_holds_each_completed_round(files, monkeypatch):
+    """--snapshot rewrites the policy after every round; after the last it equals the final checkpoint."""
+    from jaxtouch import acquisition
+
+    seen = []
+    real_save = acquisition.save
+
+    def spy(path, params, config, meta=None):
+        seen.append((str(path), meta["rounds_completed"]))
+        return real_save(path, params, config, meta)
+
+    monkeypatch.setattr(acquisition, "save", spy)
+    common = ["--object", "rope", "--estimator", str(files / "estimator"), "--data", str(files / "rope.npz")]
+    snap, out = files / "acq_snapshot", files / "acq_snap_final"
+    assert main(["train-policy", *common, "--preset", "tiny", "--hidden", "8", "--snapshot", str(snap),
+                 "--out", str(out)]) == 0
+    assert seen == [(str(snap), 1), (str(snap), 2), (str(out), 2)]
+    p_snap, _, m_snap = acquisition.load(snap)
+    p_out, _, m_out = acquisition.load(out)
+    assert m_snap["rounds_completed"] == m_out["rounds_completed"] == m_out["train"]["rounds"] == 2
+    for a, b in zip(jax.tree.leaves(p_snap), jax.tree.leaves(p_out)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert main(["train-policy", *common, "--preset", "tiny", "--snapshot", str(out), "--out", str(out),
+                 "--overwrite"]) == 2

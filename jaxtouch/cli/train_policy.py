@@ -6,6 +6,9 @@ Rolls the trained estimator out on the TRAIN split: round 0 touches at random, l
 rounds are epsilon-greedy (epsilon 0.4) on the current network; at every step the EER
 oracle scores every candidate and the network regresses onto those scores. The
 checkpoint (config.json + orbax params/) is written atomically when training completes.
+With --snapshot DIR the policy of the rounds completed so far is also written (atomically)
+to DIR after every round, its config.json saying how many of the rounds it has seen: a job
+cut off by a time limit keeps a usable, honestly labelled policy.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ def register(subparsers) -> None:
     p.add_argument("--rollout-batch-size", type=int, default=None,
                    help="collection rollouts run at once (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialization, configuration draws and rollouts")
+    p.add_argument("--snapshot", type=Path, default=None,
+                   help="also write the policy after every round to this directory (replaced each round)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
     p.set_defaults(func=run)
 
@@ -89,24 +94,36 @@ def run(args) -> int:
     print(f"training the {spec.name} acquisition on {len(train_set)} train configurations "
           f"({schedule.rounds} rounds x {min(schedule.configs_per_round, len(train_set))} rollouts of "
           f"{budget} touches, estimator {est.path}, device {jax.devices()[0].device_kind})", flush=True)
+    if args.snapshot is not None and args.snapshot.resolve() == args.out.resolve():
+        raise JaxtouchError("--snapshot must differ from --out")
     t0 = time.perf_counter()
+
+    def meta(history, rounds_done):
+        return {
+            "object": spec.name,
+            "estimator": str(est.path) if est.path is not None else str(args.estimator or args.object),
+            "dataset": str(source),
+            "train_configs": len(train_set),
+            "train": dataclasses.asdict(schedule),
+            "rounds_completed": rounds_done,
+            "seed": args.seed,
+            "wall_time_s": time.perf_counter() - t0,
+            "device": jax.devices()[0].device_kind,
+            "history": history,
+        }
+
+    def snapshot(rounds_done, params, history):
+        acquisition.save(args.snapshot, params, config, meta(history, rounds_done))
+        print(f"snapshot after round {rounds_done}/{schedule.rounds}: {args.snapshot}", flush=True)
+
     params, history = acquisition.train(
         spec, est.ensemble.belief, est.params, train_set.positions, config, schedule,
         jax.random.key(args.seed), log=lambda line: print(line, flush=True),
+        on_round=snapshot if args.snapshot is not None else None,
     )
-    meta = {
-        "object": spec.name,
-        "estimator": str(est.path) if est.path is not None else str(args.estimator or args.object),
-        "dataset": str(source),
-        "train_configs": len(train_set),
-        "train": dataclasses.asdict(schedule),
-        "seed": args.seed,
-        "wall_time_s": time.perf_counter() - t0,
-        "device": jax.devices()[0].device_kind,
-        "history": history,
-    }
-    acquisition.save(args.out, params, config, meta)
+    info = meta(history, schedule.rounds)
+    acquisition.save(args.out, params, config, info)
     mse = history["mse"]
     print(f"wrote {args.out}: regression loss {sum(mse[:10]) / 10:.3f} -> {sum(mse[-10:]) / 10:.3f}, "
-          f"{meta['wall_time_s']:.0f} s")
+          f"{info['wall_time_s']:.0f} s")
     return 0
