@@ -6,7 +6,7 @@
 # snapshotted after every round, so a cut-off run still brings back the completed rounds); then
 # the GPU benchmark rows (BENCHES, default none) with what is left of BUDGET_S (default 480).
 #   OBJECTS="cloth softbody" BENCHES="oracle ensemble latency" bash scripts/gpu/object_stage.sh
-# (TRAIN_ARGS / ACQ_ARGS are appended to the commands: a CPU smoke test of this script is
+# (TRAIN_ARGS / ACQ_ARGS, or ACQ_ARGS_<object> for one object, are appended to the commands: a CPU smoke test of this script is
 #  OBJECTS=rope TRAIN_ARGS="--steps 20 --batch-size 4 --width 16" ACQ_ARGS="--preset tiny" ...)
 # Comes back (<= 8 files): stage.log, logs.tgz (every training log), ckpt_<o>.tgz per object
 # (<o>/xattn, <o>/deepsets, <o>/acquisition or <o>/acquisition_partial, repacked as each lands),
@@ -37,13 +37,13 @@ train() {  # train OBJECT ARCH: one ensemble, packed as soon as it is written
   touch "$W/done_${o}_$a"
 }
 policy() {  # policy OBJECT: the object's own acquisition, on its new cross-attention ensemble
-  local o=$1
+  local o=$1 extra=ACQ_ARGS_$1
   until [[ -f $W/done_${o}_xattn ]]; do sleep 2; done
   [[ -d $W/ckpt/$o/xattn ]] && (( end - SECONDS > 60 )) || { stamp "train-policy $o skipped" >> "$log"; return; }
   stamp "train-policy $o" >> "$log"
   ( time timeout $((end - SECONDS - 15)) python3 -m jaxtouch train-policy --object "$o" --estimator "$W/ckpt/$o/xattn" \
       --data "data/$o.npz" --out "$W/ckpt/$o/acquisition" --snapshot "$W/ckpt/$o/acquisition_partial" --seed 0 \
-      ${ACQ_ARGS:-} ) > "$W/logs/acq_$o.log" 2>&1
+      ${!extra:-${ACQ_ARGS:-}} ) > "$W/logs/acq_$o.log" 2>&1
   stamp "train-policy $o rc=$?" >> "$log"
   [[ -d $W/ckpt/$o/acquisition ]] && rm -rf "$W/ckpt/$o/acquisition_partial"
   pack "$o"
