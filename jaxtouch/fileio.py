@@ -9,6 +9,12 @@ import tempfile
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, *, directory: bool = False):
     """Yield a temporary path beside `path`; move it onto `path` only if the block succeeds.
@@ -26,6 +32,9 @@ def atomic_path(path: str | os.PathLike, *, directory: bool = False):
         fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
         os.close(fd)
         tmp = Path(name)
+    # mkstemp/mkdtemp create owner-only (0600/0700) entries; give the result the mode a plain
+    # open()/mkdir would have (0666/0777 less the umask), so shared datasets and checkpoints stay readable.
+    tmp.chmod((0o777 if directory else 0o666) & ~_umask())
     try:
         yield tmp
         if directory and path.exists():
