@@ -282,3 +282,25 @@ def test_auto_backend_is_c_without_gpu():
     assert resolve_backend("mjx") == "mjx"
     with pytest.raises(SimulationError, match="unknown backend"):
         resolve_backend("cuda")
+
+
+def test_c_backend_routes_mujoco_warnings_to_the_log_not_to_a_file_in_the_cwd(tmp_path, monkeypatch, caplog):
+    """An unstable step inside the backend's scope warns through logging; MUJOCO_LOG.TXT is not written."""
+    import logging
+
+    import mujoco
+
+    from jaxtouch.sim.backend_c import mujoco_warnings_to_log
+
+    monkeypatch.chdir(tmp_path)
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint name="j" type="slide"/><geom size=".1"/></body></worldbody>'
+        '<actuator><motor joint="j" gear="1e30"/></actuator></mujoco>')
+    d = mujoco.MjData(m)
+    d.ctrl[:] = 1e30
+    before = mujoco.get_mju_user_warning()
+    with caplog.at_level(logging.DEBUG, logger="jaxtouch.sim.backend_c"), mujoco_warnings_to_log():
+        mujoco.mj_step(m, d)
+    assert any("unstable" in r.getMessage() for r in caplog.records)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert mujoco.get_mju_user_warning() is before

@@ -8,6 +8,8 @@ before each world, so a world's result does not depend on which thread ran it.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import logging
 import threading
 
 import numpy as np
@@ -15,6 +17,28 @@ import numpy as np
 from jaxtouch.sim import status
 from jaxtouch.sim.forces import grab_velocity
 from jaxtouch.sim.scenes import Scene, obstacle_fields
+
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def mujoco_warnings_to_log():
+    """Route MuJoCo's warnings to this module's logger for the duration (restored after).
+
+    MuJoCo's default handler appends every warning ("Nan, Inf or huge value in QACC ...") to
+    MUJOCO_LOG.TXT in the working directory. The backend reads the same events from
+    mjData.warning and rejects the world (status UNSTABLE / OVERFLOW), so the file is noise
+    left in the user's directory; the messages stay available at DEBUG level.
+    """
+    import mujoco
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda message: log.debug("mujoco: %s", message))
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def _place_obstacle(m, d, scene: Scene, params) -> None:
@@ -113,10 +137,11 @@ def simulate_c(scene: Scene, params, workers: int = 1, progress=None):
             progress(1)
         return x, code, chunks
 
-    if workers <= 1:
-        results = [work(i) for i in range(n)]
-    else:
-        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(work, range(n)))
+    with mujoco_warnings_to_log():
+        if workers <= 1:
+            results = [work(i) for i in range(n)]
+        else:
+            with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+                results = list(pool.map(work, range(n)))
     positions = np.stack([r[0] for r in results]) if results else np.zeros((0, scene.config.n_vertices, 3))
     return positions, np.array([r[1] for r in results], np.int64), np.array([r[2] for r in results], np.int64)
