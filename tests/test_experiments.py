@@ -253,3 +253,28 @@ def test_candidate_batch_divides_the_vertices():
     assert configs.candidate_batch(400, 200) == 200
     assert configs.candidate_batch(216, 200) == 108
     assert configs.candidate_batch(40, 200) is None and configs.candidate_batch(216, None) is None
+
+
+def test_active_rollout_cache_key_changes_with_the_models(tmp_path):
+    """Cached rollout chunks (.partial/) are keyed on the models: a retrained policy or estimator is never served stale."""
+    import types
+
+    from jaxtouch import acquisition
+    from jaxtouch.experiments.active import _models_stamp
+
+    config = acquisition.AcquisitionConfig(hidden=(4,))
+    path = tmp_path / "acq"
+    acquisition.save(path, acquisition.init(jax.random.key(0), config), config, {"object": "rope"})
+    est = types.SimpleNamespace(params={"w": np.ones(3, np.float32)})
+    assets = types.SimpleNamespace(acquisition_path=lambda obj: path,
+                                   baselines=lambda obj: (2.0, {"ls": np.ones(2, np.float32)}))
+    first = _models_stamp("learned", "rope", est, assets)
+    assert _models_stamp("learned", "rope", est, assets) == first
+    acquisition.save(path, acquisition.init(jax.random.key(1), config), config, {"object": "rope"})
+    assert _models_stamp("learned", "rope", est, assets) != first
+    random_stamp = _models_stamp("random", "rope", est, assets)
+    est.params = {"w": np.zeros(3, np.float32)}
+    assert _models_stamp("random", "rope", est, assets) != random_stamp
+    gp_stamp = _models_stamp("gp", "rope", est, assets)
+    assets.baselines = lambda obj: (2.0, {"ls": np.zeros(2, np.float32)})
+    assert _models_stamp("gp", "rope", est, assets) != gp_stamp

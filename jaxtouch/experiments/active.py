@@ -22,6 +22,7 @@ compiled program, and the Python loop over chunks only drives the progress bar.
 from __future__ import annotations
 
 import functools
+import hashlib
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -71,6 +72,24 @@ def oracle_candidates_per_step(spec: ObjectSpec, config) -> int | None:
     """Candidates the oracle scores per step under `config` (None: all untouched vertices)."""
     k = config.oracle_sampled_candidates
     return None if k is None or k >= spec.n_vertices - spec.max_budget else int(k)
+
+
+def _models_stamp(name: str, obj: str, est, assets) -> str:
+    """Short fingerprint of the models a policy's rollouts depend on (the estimator's parameters,
+    and the acquisition checkpoint or GP parameters where the policy uses them), so cached
+    rollout chunks under .partial/ are never reused after a model changes."""
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(est.params):
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    if name == "learned":
+        h.update((Path(assets.acquisition_path(obj)) / "config.json").read_bytes())
+        for f in sorted((Path(assets.acquisition_path(obj)) / "params").rglob("*")):
+            if f.is_file():
+                h.update(f.read_bytes())
+    elif name == "gp":
+        for leaf in jax.tree.leaves(assets.baselines(obj)[1]):
+            h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return h.hexdigest()[:12]
 
 
 def make_policy(name: str, spec: ObjectSpec, assets, oracle_candidates: int | None):
@@ -194,8 +213,10 @@ def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray
         candidates = candidate_batch(spec.n_vertices, cfg.oracle_candidates)
         t0 = time.perf_counter()
         assets.log(f"active/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")
-        cache = Path(assets.out_dir) / ".partial" / f"{cfg.name}-active_{obj}-{name}-{n_configs}x{seeds}-c{chunk}"
         policy = make_policy(name, spec, assets, candidates)
+        stamp = _models_stamp(name, obj, est, assets)
+        cache = Path(assets.out_dir) / ".partial" / f"{cfg.name}-active_{obj}-{name}-{n_configs}x{seeds}-c{chunk}-{stamp}"
+
         errors, chosen = run_policy(name, policy, est, vertices[:n_configs], all_keys[:seeds, :n_configs], budget,
                                     chunk, cache_dir=cache, deadline=getattr(assets, "deadline", None))
         seconds = time.perf_counter() - t0
