@@ -10,7 +10,8 @@
 #  OBJECTS=rope TRAIN_ARGS="--steps 20 --batch-size 4 --width 16" ACQ_ARGS="--preset tiny" ...)
 # Comes back (<= 8 files): stage.log, logs.tgz (every training log), ckpt_<o>.tgz per object
 # (<o>/xattn, <o>/deepsets, <o>/acquisition or <o>/acquisition_partial, repacked as each lands),
-# bench.tgz.
+# bench.tgz. ESTIMATORS=shipped skips training (the policy uses checkpoints/<o>/xattn);
+# BENCHES_FIRST="oracle ensemble latency" runs those rows first, within BENCH_BUDGET_S (180).
 source scripts/gpu/env.sh
 objects=${OBJECTS:-${OBJECT:?OBJECTS="rope cloth softbody"}}
 end=$((SECONDS + ${BUDGET_S:-480}))
@@ -48,9 +49,16 @@ policy() {  # policy OBJECT: the object's own acquisition, on its new cross-atte
   [[ -d $W/ckpt/$o/acquisition ]] && rm -rf "$W/ckpt/$o/acquisition_partial"
   pack "$o"
 }
+if [[ -n ${BENCHES_FIRST:-} ]]; then  # benchmark rows first, on an otherwise idle card
+  BENCHES=$BENCHES_FIRST BUDGET_S=${BENCH_BUDGET_S:-180} bash scripts/gpu/bench.sh
+fi
 pids=()
 rm -f "$W"/done_*
 for o in $objects; do
+  if [[ ${ESTIMATORS:-train} == shipped ]]; then  # no training: the policy uses the shipped ensemble
+    mkdir -p "$W/ckpt/$o" && cp -r "checkpoints/$o/xattn" "$W/ckpt/$o/xattn" && touch "$W/done_${o}_xattn"
+    stamp "using the shipped checkpoints/$o/xattn" >> "$log"; continue
+  fi
   train "$o" deepsets & pids+=($!)
   train "$o" xattn & pids+=($!)
 done
