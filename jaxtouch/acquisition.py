@@ -102,6 +102,10 @@ class TrainConfig:
     """Softmax temperature of the ranking loss, in percent-change units."""
     oracle_batch_size: int | None = None
     """Candidates reconstructed at once by the oracle; None: all N (bound it on cloth)."""
+    oracle_candidates: int | None = None
+    """Candidates the oracle scores per training state, drawn uniformly among the untouched
+    (the others are masked out of the loss); None: every candidate. Cuts the collection
+    cost by N / oracle_candidates where the full oracle is too slow (cloth on a CPU)."""
     rollout_batch_size: int | None = 8
     """Collection rollouts run at once (each holds N candidate reconstructions per step, so
     cloth needs a small number); None: all configurations of the round."""
@@ -198,23 +202,42 @@ def collect(
     budget: int,
     oracle_batch_size: int | None = None,
     rollout_batch_size: int | None = None,
+    oracle_candidates: int | None = None,
 ) -> tuple[Transitions, Float[Array, "C budget"]]:
     """Eps-greedy rollouts on `vertices`, recording features and oracle targets at every policy step.
+
+    With `oracle_candidates` the oracle scores only that many untouched candidates per
+    state, drawn at random (from a key of its own, so the rollout itself is unchanged);
+    the others get target 0 and `valid` False, so the loss ignores them.
 
     Returns the transitions (C * (budget - initial) states) and each rollout's errors.
     Jit this (with the keyword arguments bound) at the top level.
     """
     policy = EpsilonGreedy(params=params, epsilon=jnp.asarray(epsilon, jnp.float32), config=config)
+    n = spec.n_vertices
+    subsample = oracle_candidates is not None and oracle_candidates < n - spec.initial_touches
 
-    def record(ctx: PolicyContext):
-        errors = oracle.candidate_errors(ctx.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, oracle_batch_size)
+    def record(ctx: PolicyContext, key: PRNGKeyArray):
+        untouched = ~ctx.touched()
         current = mean_vertex_error(ctx.belief.mean, ctx.truth.vertices)
-        change = 100.0 * (errors - current) / jnp.maximum(current, 1e-9)
-        return features(ctx, config), change, ~ctx.touched()
+        if subsample:
+            # A uniform draw of untouched candidates: the top-k of random keys, touched ones last.
+            draw = jnp.where(untouched, jax.random.uniform(jax.random.fold_in(key, ctx.touches.count), (n,)), -1.0)
+            picked = jax.lax.top_k(draw, oracle_candidates)[1].astype(jnp.int32)
+            errors = oracle.candidate_errors(ctx.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise,
+                                             oracle_batch_size, candidates=picked)
+            change = jnp.zeros((n,), jnp.float32).at[picked].set(100.0 * (errors - current) / jnp.maximum(current, 1e-9))
+            valid = jnp.zeros((n,), bool).at[picked].set(True) & untouched
+        else:
+            errors = oracle.candidate_errors(ctx.belief_fn, ctx.touches, ctx.truth.vertices, ctx.truth.noise, oracle_batch_size)
+            change = 100.0 * (errors - current) / jnp.maximum(current, 1e-9)
+            valid = untouched
+        return features(ctx, config), change, valid
 
     def one(args):
         v, k = args
-        result = rollout(policy, belief_fn, spec, v, k, budget, record=record)
+        k_record = jax.random.fold_in(k, 0x5EED)
+        result = rollout(policy, belief_fn, spec, v, k, budget, record=lambda ctx: record(ctx, k_record))
         return result.records, result.errors
 
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(vertices.shape[0]))
@@ -317,6 +340,7 @@ def train(
         lambda bp, p, eps, v, k: collect(
             p, eps, v, k, belief_fn=functools.partial(belief, bp), spec=spec, config=config, budget=budget,
             oracle_batch_size=train_config.oracle_batch_size, rollout_batch_size=train_config.rollout_batch_size,
+            oracle_candidates=train_config.oracle_candidates,
         )
     )
     fit_jit = jax.jit(

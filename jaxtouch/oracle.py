@@ -51,8 +51,9 @@ def candidate_errors(
     vertices: Float[Array, "N 3"],
     noise: Float[Array, "N 3"],
     batch_size: int | None = None,
+    candidates: Int[Array, "C"] | None = None,
 ) -> Float[Array, "N"]:
-    """E(S + {c}) for every vertex c, computed for all candidates at once.
+    """E(S + {c}) for every vertex c (or every c of `candidates`), computed for all at once.
 
     Touched vertices get the error of touching them twice; callers mask them (the
     rollout's `choose` does), so the oracle never picks one.
@@ -62,18 +63,20 @@ def candidate_errors(
       touches: the current touches, with at least one free slot.
       vertices: the true configuration.
       noise: the per-vertex touch noise of this rollout (`jaxtouch.touch.touch_noise`).
-      batch_size: candidates reconstructed at once (static); None vmaps all N, a smaller
-        value chunks them through `jax.lax.map` to bound memory.
+      batch_size: candidates reconstructed at once (static); None vmaps all of them, a
+        smaller value chunks them through `jax.lax.map` to bound memory.
+      candidates: the vertex ids to score (C,); None: every vertex.
 
     Returns:
-      (N,) true mean vertex error after touching each candidate.
+      (N,) (or (C,) with `candidates`) true mean vertex error after touching each candidate.
     """
-    candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
+    if candidates is None:
+        candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
 
     def one(c):
         return tentative_error(belief_fn, touches, vertices, noise, c)
 
-    if batch_size is None or batch_size >= vertices.shape[0]:
+    if batch_size is None or batch_size >= candidates.shape[0]:
         return jax.vmap(one)(candidates)
     return jax.lax.map(one, candidates, batch_size=batch_size)
 

@@ -87,6 +87,37 @@ def test_collected_targets_are_the_oracle_percent_change(rope):
     assert float(errors[0, spec.initial_touches - 1]) == pytest.approx(float(current), abs=1e-6)
 
 
+def test_subsampled_oracle_targets_are_the_full_targets_on_the_drawn_candidates(rope):
+    """--oracle-candidates: same rollouts, k untouched candidates per state, the full oracle's values there."""
+    spec, ensemble, params, vertices = rope
+    config = acquisition.AcquisitionConfig(hidden=(8,))
+    belief_fn = functools.partial(ensemble.belief, params)
+    budget, k = spec.initial_touches + 3, 7
+    kwargs = dict(belief_fn=belief_fn, spec=spec, config=config, budget=budget)
+    full = jax.jit(functools.partial(acquisition.collect, **kwargs))
+    sub = jax.jit(functools.partial(acquisition.collect, oracle_candidates=k, oracle_batch_size=3, **kwargs))
+    args = (acquisition.init(jax.random.key(0), config), 0.4, vertices[:3], jax.random.key(5))
+    (t_full, e_full), (t_sub, e_sub) = full(*args), sub(*args)
+    np.testing.assert_array_equal(np.asarray(e_sub), np.asarray(e_full))  # the rollouts themselves are unchanged
+    np.testing.assert_array_equal(np.asarray(t_sub.features), np.asarray(t_full.features))
+    valid = np.asarray(t_sub.valid)
+    assert np.all(valid.sum(axis=1) == k) and not np.any(valid & ~np.asarray(t_full.valid))  # k untouched each
+    np.testing.assert_allclose(np.asarray(t_sub.targets)[valid], np.asarray(t_full.targets)[valid], atol=TARGET_ATOL)
+    assert np.all(np.asarray(t_sub.targets)[~valid] == 0)
+    assert len({tuple(np.flatnonzero(row)) for row in valid}) > 1  # drawn afresh at every state
+
+
+def test_oracle_scores_a_given_candidate_subset_like_the_full_sweep(rope):
+    spec, ensemble, params, vertices = rope
+    belief_fn = functools.partial(ensemble.belief, params)
+    touches = random_touches(jax.random.key(2), vertices[0], 3, 6)
+    noise = touch_noise(jax.random.key(3), spec.n_vertices)
+    every = oracle.candidate_errors(belief_fn, touches, vertices[0], noise)
+    ids = jnp.asarray([5, 0, 33, 17], jnp.int32)
+    some = oracle.candidate_errors(belief_fn, touches, vertices[0], noise, batch_size=3, candidates=ids)
+    np.testing.assert_allclose(np.asarray(some), np.asarray(every)[np.asarray(ids)], rtol=1e-5, atol=1e-7)
+
+
 def test_regression_loss_falls_and_checkpoint_round_trips(rope, tmp_path):
     spec, ensemble, params, vertices = rope
     config = acquisition.AcquisitionConfig(hidden=(16, 16))

@@ -39,6 +39,9 @@ def register(subparsers) -> None:
     p.add_argument("--local-variance", action="store_true", help="add the neighbourhood-smoothed variance feature")
     p.add_argument("--oracle-batch-size", type=int, default=None,
                    help="candidates the oracle reconstructs at once (default: all; bound it for memory)")
+    p.add_argument("--oracle-candidates", type=int, default=None,
+                   help="candidates the oracle scores per training state, drawn at random among the "
+                        "untouched (default: all; fewer makes collection proportionally cheaper)")
     p.add_argument("--rollout-batch-size", type=int, default=None,
                    help="collection rollouts run at once (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialization, configuration draws and rollouts")
@@ -59,7 +62,8 @@ def run(args) -> int:
 
     spec = get_object(args.object)
     refuse_existing(args.out, args.overwrite)
-    require_positive(args, "rounds", "configs", "steps", "budget", "oracle_batch_size", "rollout_batch_size")
+    require_positive(args, "rounds", "configs", "steps", "budget", "oracle_batch_size", "rollout_batch_size",
+                     "oracle_candidates")
     if args.epsilon is not None and not 0.0 <= args.epsilon <= 1.0:
         raise JaxtouchError(f"--epsilon must be in [0, 1], got {args.epsilon}")
     try:
@@ -84,6 +88,7 @@ def run(args) -> int:
         "rounds": args.rounds, "configs_per_round": args.configs, "steps_per_round": args.steps,
         "epsilon": args.epsilon, "budget": args.budget, "rank_weight": args.rank_weight,
         "oracle_batch_size": args.oracle_batch_size, "rollout_batch_size": args.rollout_batch_size,
+        "oracle_candidates": args.oracle_candidates,
     }.items() if v is not None}
     schedule = dataclasses.replace(acquisition.train_preset(args.preset), **overrides)
     budget = schedule.budget or spec.max_budget
