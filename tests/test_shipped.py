@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import jaxtouch
-from jaxtouch import data
+from jaxtouch import acquisition, checkpoint, data
 from jaxtouch.baselines import idw_reconstruct, load_baselines
 from jaxtouch.metrics import mean_vertex_error, percent_reduction
 from jaxtouch.touch import random_touches
@@ -66,6 +66,15 @@ def test_shipped_acquisition_policy_loads_and_picks_an_untouched_vertex(shipped)
     ids = [0, n - 1, n // 3]
     choice = est.next_touch((ids, dataset.test.positions[1][ids]), policy="learned")
     assert 0 <= choice.vertex < n and choice.vertex not in ids and np.isfinite(choice.score)
+
+
+def test_each_shipped_acquisition_was_trained_on_its_own_object(shipped):
+    """Every object's policy was trained on that object's own oracle with its shipped ensemble and train split."""
+    name, dataset = shipped
+    meta = checkpoint.read_config(acquisition.default_path(name))
+    assert meta["object"] == name and meta["estimator"] == f"checkpoints/{name}/xattn"
+    assert meta["dataset"] == f"data/{name}.npz" and meta["train_configs"] == len(dataset.train)
+    assert meta.get("rounds_completed", meta["train"]["rounds"]) == meta["train"]["rounds"]
 
 
 def test_shipped_cloth_ensemble_is_far_below_idw_at_ten_touches():
