@@ -187,3 +187,47 @@ def test_experiment_end_to_end_tiny(tmp_path):
     assert doc["claim"]["random_vs_oracle_gap"] is not None
     assert (tmp_path / "checkpoints" / "cloth" / "vision" / "config.json").is_file()
     assert (tmp_path / "vision.csv").read_text().count("\n") == len(rows) + 1
+    assert doc["oracle_candidates_per_step"] == rc.oracle_sampled_candidates
+    # The report's vision section reads it: the table, the error table, the sampled-oracle note
+    # and a measured verdict (the other parts are absent, so their claims are not measured).
+    from jaxtouch.experiments import report
+
+    text = report.write_report(tmp_path).read_text().split("## Vision available")[1].split("## Figures")[0]
+    assert "Occluded vertices' mean error" in text and "touch only, random" in text
+    assert f"scores {rc.oracle_sampled_candidates} random untouched candidates" in text
+    assert "verdict: **not measured**" not in text
+
+
+def test_weighted_oracle_matches_a_plain_loop_and_its_sampled_form():
+    """The occluded-error oracle of the vision experiment: exact scores equal a Python loop
+    over candidates; the sampled form scores only untouched candidates, with the same values."""
+    import functools
+
+    from jaxtouch.ensemble import Ensemble
+    from jaxtouch.experiments import vision as vexp
+    from jaxtouch.metrics import mean_vertex_error
+    from jaxtouch.objects import get_object
+    from jaxtouch.rollout import PolicyContext, Truth
+    from jaxtouch.touch import random_touches
+
+    spec = get_object("rope")
+    ens = Ensemble(ModelConfig(grid_shape=spec.grid_shape, width=8, heads=2))
+    belief_fn = functools.partial(ens.belief, ens.init(jax.random.key(0), 2))
+    truth_v = jnp.asarray(data.synthetic("rope", 2, seed=1).positions[0])
+    noise = 0.003 * jax.random.normal(jax.random.key(2), truth_v.shape)
+    weights = jnp.asarray(np.random.default_rng(0).random(spec.n_vertices) < 0.3, jnp.float32)
+    touches = random_touches(jax.random.key(3), truth_v, 3, 8)
+    ctx = PolicyContext(belief=belief_fn(touches), touches=touches, grid=jnp.asarray(spec.grid_coords()),
+                        belief_fn=belief_fn, truth=Truth(vertices=truth_v, noise=noise))
+    exact = np.asarray(vexp.WeightedOraclePolicy(weights=weights).scores(ctx, jax.random.key(4)))
+    loop = [-float(mean_vertex_error(belief_fn(touches.add(c, truth_v[c] + noise[c])).mean, truth_v, weights))
+            for c in range(spec.n_vertices)]
+    np.testing.assert_allclose(exact, loop, rtol=1e-5, atol=1e-7)
+    batched = np.asarray(vexp.WeightedOraclePolicy(weights=weights, batch_size=7).scores(ctx, jax.random.key(4)))
+    np.testing.assert_allclose(batched, exact, rtol=1e-5, atol=1e-7)
+
+    sampled = np.asarray(vexp.WeightedOraclePolicy(weights=weights, sampled=10).scores(ctx, jax.random.key(5)))
+    scored = np.isfinite(sampled)
+    assert scored.sum() == 10
+    assert not np.any(scored & np.asarray(ctx.touched()))
+    np.testing.assert_allclose(sampled[scored], exact[scored], rtol=1e-5, atol=1e-7)

@@ -60,6 +60,37 @@ def _oracle_note(doc: dict | None) -> list[str]:
             f"(a CPU-sized lower bound on the full EER oracle's gain; the paper preset scores all).", ""]
 
 
+def _mm(stat: dict | None) -> str:
+    """A stat in metres shown in mm, unsigned."""
+    if stat is None or stat.get("mean") is None:
+        return tables.fmt_stat(None)
+    scaled = {**stat, "mean": stat["mean"] * 1000.0, "std": (stat.get("std") or 0.0) * 1000.0}
+    return tables.fmt_stat(scaled, signed=False)
+
+
+def _vision_errors(vd: dict) -> list[str]:
+    """Occluded-vertex error (mm) per policy and budget, beside the touch-only estimator."""
+    pol = vd.get("policies") or {}
+    names = [p for p in ("random", "learned", "oracle") if p in pol]
+    header = ["K"] + [f"vision+touch, {p}" for p in names] + (["touch only, random"] if vd.get("touch_only") else [])
+    rows = []
+    for j, k in enumerate(vd["budgets"]):
+        cells = [_mm(pol[p]["occluded_error"][j]) for p in names]
+        if vd.get("touch_only"):
+            cells.append(_mm(vd["touch_only"]["occluded_error"][j]))
+        rows.append([str(k)] + cells)
+    sizes = ", ".join(f"{p} {pol[p]['n_configs']} configurations x {pol[p]['seeds']} seeds" for p in names)
+    model = (vd.get("models") or {}).get("vision") or {}
+    vision_only = (vd.get("vision_only") or {}).get("occluded_error")
+    lines = ["Occluded vertices' mean error (mm; mean ± std over seeds):", "",
+             tables.markdown_table(header, rows), "",
+             f"Sizes: {sizes}; {vd.get('points', '?')} depth points per frame; vision+touch ensemble of "
+             f"{model.get('members', '?')} members, {model.get('steps', '?')} steps, width {model.get('width', '?')}."]
+    if vision_only:
+        lines[-1] += f" Vision alone (no touch): {_mm(vision_only)} mm."
+    return lines + [""]
+
+
 def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
     rows = []
     for name, doc in results.items():
@@ -178,6 +209,8 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
         out += ["% reduction of the occluded vertices' error vs random placement, with the depth camera "
                 "and the vision+touch estimator:", "",
                 tables.markdown_table(["K", "learned", "oracle"], rows), ""]
+        out += _vision_errors(vd)
+        out += _oracle_note(vd)
     out += [_claim_block(c) for c in by_section.get("Vision available", [])]
     out += ["## Figures", ""]
     for key, (rel, caption) in FIGURES.items():

@@ -46,6 +46,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch import acquisition, policies, rollout
 from jaxtouch.errors import JaxtouchError
+from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_per_step
 from jaxtouch.experiments.configs import stable_id
 from jaxtouch.experiments.results import stat
 from jaxtouch.metrics import mean_vertex_error
@@ -100,6 +101,11 @@ class WeightedOraclePolicy:
 
     weights: Float[Array, "N"]
     batch_size: int | None = flax.struct.field(pytree_node=False, default=None)
+    """Candidates reconstructed at once; None: all scored candidates."""
+    sampled: int | None = flax.struct.field(pytree_node=False, default=None)
+    """None: score every vertex (the exact oracle). A number: score that many untouched
+    candidates drawn at random each step (a cheaper lower bound, as the CPU presets'
+    active-sensing oracle); the others get -inf."""
     name: ClassVar[str] = "oracle"
     needs_truth: ClassVar[bool] = True
 
@@ -110,24 +116,33 @@ class WeightedOraclePolicy:
             tentative = ctx.touches.add(c, truth.vertices[c] + truth.noise[c])
             return mean_vertex_error(ctx.belief_fn(tentative).mean, truth.vertices, self.weights)
 
-        candidates = jnp.arange(ctx.n_vertices, dtype=jnp.int32)
-        if self.batch_size is None or self.batch_size >= ctx.n_vertices:
-            return -jax.vmap(one)(candidates)
-        return -jax.lax.map(one, candidates, batch_size=self.batch_size)
+        if self.sampled is not None and self.sampled < ctx.n_vertices:
+            draw = jnp.where(ctx.touched(), -1.0, jax.random.uniform(key, (ctx.n_vertices,)))
+            _, candidates = jax.lax.top_k(draw, self.sampled)
+        else:
+            candidates = jnp.arange(ctx.n_vertices, dtype=jnp.int32)
+        if self.batch_size is None or self.batch_size >= candidates.shape[0]:
+            errors = jax.vmap(one)(candidates)
+        else:
+            errors = jax.lax.map(one, candidates, batch_size=self.batch_size)
+        return jnp.full((ctx.n_vertices,), -jnp.inf).at[candidates].set(-errors)
 
 
-def _policy(name, weights, policy_params, acq_config, oracle_candidates, objective):
+def _policy(name, weights, policy_params, acq_config, oracle_candidates, objective, sampled=None):
     if name == "random":
         return policies.RandomPolicy()
     if name == "learned":
         return policies.LearnedPolicy(params=policy_params, config=acq_config)
     if objective == "occluded":
-        return WeightedOraclePolicy(weights=weights, batch_size=oracle_candidates)
+        return WeightedOraclePolicy(weights=weights, batch_size=oracle_candidates, sampled=sampled)
+    if sampled is not None:
+        return SampledOraclePolicy(candidates=sampled)
     return policies.OraclePolicy(batch_size=oracle_candidates)
 
 
 def _rollouts(vision_params, touch_params, policy_params, vertices, keys, occluded, ranges, *, vision_ensemble,
-              touch_ensemble, spec, name, budget, camera, points, acq_config, oracle_candidates, objective):
+              touch_ensemble, spec, name, budget, camera, points, acq_config, oracle_candidates, objective,
+              sampled=None):
     """One chunk of rollouts, vmapped over (configuration, key). Jit this.
 
     Returns per rollout: occluded error after initial..budget touches, total error after the
@@ -142,7 +157,7 @@ def _rollouts(vision_params, touch_params, policy_params, vertices, keys, occlud
         else:
             frame = observe(jax.random.fold_in(k, FRAME_STREAM), r, camera, points)
             belief_fn = vision_ensemble.belief_fn(vision_params, frame)
-            policy = _policy(name, occ, policy_params, acq_config, oracle_candidates, objective)
+            policy = _policy(name, occ, policy_params, acq_config, oracle_candidates, objective, sampled)
         record = lambda ctx: mean_vertex_error(ctx.belief.mean, ctx.truth.vertices, occ)  # noqa: E731
         result = rollout.rollout(policy, belief_fn, spec, v, k, budget + 1, record=record)
         prior = belief_fn(Touches.empty(1)).mean
@@ -257,8 +272,9 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
     key = jax.random.fold_in(jax.random.key(rc.seed), stable_id(f"vision/{obj}"))
     all_keys = rollout.rollout_keys(key, seeds_cheap, len(ids))
     touch_est = assets.estimator(obj, "xattn")
+    sampled = oracle_candidates_per_step(spec, rc)
     fn_kwargs = dict(vision_ensemble=vest.ensemble, touch_ensemble=touch_est.ensemble, spec=spec, budget=budget,
-                     camera=cfg.camera, points=vest.points, objective=cfg.oracle_objective)
+                     camera=cfg.camera, points=vest.points, objective=cfg.oracle_objective, sampled=sampled)
     columns = [k - initial for k in budgets]                     # record index of "after K touches"
 
     results: dict[str, dict[str, np.ndarray]] = {}
@@ -338,6 +354,7 @@ def _summarize(results, meta, budgets, cfg, vest, touch_est, ids, occluded_all, 
         "object": obj, "budgets": budgets, "initial_touches": get_object(obj).initial_touches,
         "seed_meaning": SEED_MEANING, "config_ids": ids.tolist(),
         "oracle_objective": cfg.oracle_objective,
+        "oracle_candidates_per_step": oracle_candidates_per_step(get_object(obj), assets.config),
         "learned_policy": "touch-only acquisition network applied to the vision+touch belief (not retrained)",
         "camera": cfg.camera.to_dict(), "points": vest.points,
         "occluded_vertices": {"mean_fraction": float(n_occ.mean() / occluded_all.shape[1]),
