@@ -91,3 +91,14 @@ def test_cli_trains_and_loads(dataset, tmp_path, capsys):
     assert main(argv(tmp_path / "y", data_path=tmp_path / "none.npz")) == 2
     err = capsys.readouterr().err
     assert "exists; pass --overwrite" in err and "not 'cloth'" in err and "not found" in err
+
+
+def test_checkpoints_record_in_tree_inputs_relative_to_the_source_tree(tmp_path):
+    """So a shipped checkpoint's config reads the same on every clone; outside paths stay as given."""
+    from pathlib import Path
+
+    from jaxtouch import data as data_lib
+    from jaxtouch.cli._checks import display_path
+
+    assert display_path(data_lib.dataset_path("cloth")) == str(Path("data") / "cloth.npz")
+    assert display_path(tmp_path / "x.npz") == str(tmp_path / "x.npz")

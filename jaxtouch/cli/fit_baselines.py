@@ -44,16 +44,6 @@ def _sha256(path) -> str:
     return digest.hexdigest()
 
 
-def _display_path(path) -> str:
-    """The dataset path relative to the source tree when it lies inside it (shipped data)."""
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[2]
-    try:
-        return str(Path(path).resolve().relative_to(root))
-    except ValueError:
-        return str(path)
-
 
 def _int_list(text: str, flag: str) -> tuple[int, ...]:
     from jaxtouch.errors import JaxtouchError
@@ -73,6 +63,7 @@ def run(args) -> int:
 
     import jaxtouch
     from jaxtouch import baselines, data
+    from jaxtouch.cli._checks import display_path
     from jaxtouch.errors import DatasetError, JaxtouchError
     from jaxtouch.objects import get_object
 
@@ -110,7 +101,7 @@ def run(args) -> int:
         "object": spec.name,
         "jaxtouch_version": jaxtouch.__version__,
         "dataset": {
-            "path": _display_path(path),
+            "path": display_path(path),
             "sha256": _sha256(path),
             "backend": dataset.backend,
             "seed": dataset.seed,

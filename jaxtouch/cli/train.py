@@ -43,7 +43,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from jaxtouch import sharding
-    from jaxtouch.cli._checks import object_dataset, refuse_existing, require_positive
+    from jaxtouch.cli._checks import display_path, object_dataset, refuse_existing, require_positive
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig, train
@@ -61,7 +61,7 @@ def run(args) -> int:
         "checkpoint_every": args.checkpoint_every}.items() if v is not None}
     train_config = TrainConfig(steps=args.steps, members=args.members, seed=args.seed, **overrides)
     estimator = train(dataset, model_config, train_config, args.out, progress=not args.no_progress,
-                      data_source=str(source), stop_after=args.stop_after, mesh=mesh)
+                      data_source=display_path(source), stop_after=args.stop_after, mesh=mesh)
     if estimator is None:
         print(f"stopped after {args.stop_after} steps; rerun the same command to resume")
         return 0

@@ -57,7 +57,7 @@ def run(args) -> int:
     import jax
 
     from jaxtouch import acquisition, data, estimator
-    from jaxtouch.cli._checks import refuse_existing, require_positive
+    from jaxtouch.cli._checks import display_path, refuse_existing, require_positive
     from jaxtouch.objects import get_object
 
     spec = get_object(args.object)
@@ -106,8 +106,8 @@ def run(args) -> int:
     def meta(history, rounds_done):
         return {
             "object": spec.name,
-            "estimator": str(est.path) if est.path is not None else str(args.estimator or args.object),
-            "dataset": str(source),
+            "estimator": display_path(est.path) if est.path is not None else str(args.estimator or args.object),
+            "dataset": display_path(source),
             "train_configs": len(train_set),
             "train": dataclasses.asdict(schedule),
             "rounds_completed": rounds_done,

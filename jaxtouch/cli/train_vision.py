@@ -35,7 +35,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from jaxtouch import vision
-    from jaxtouch.cli._checks import object_dataset, refuse_existing, require_positive
+    from jaxtouch.cli._checks import display_path, object_dataset, refuse_existing, require_positive
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig
@@ -56,7 +56,7 @@ def run(args) -> int:
     train_config = TrainConfig(steps=args.steps, members=args.members, seed=args.seed,
                                **({} if args.batch_size is None else {"batch_size": args.batch_size}))
     est = train_vision(dataset, rendered, model_config, train_config, args.out, points=args.points,
-                       progress=not args.no_progress, data_source=str(source), stop_after=args.stop_after)
+                       progress=not args.no_progress, data_source=display_path(source), stop_after=args.stop_after)
     if est is None:
         print(f"stopped after {args.stop_after} steps; rerun the same command to resume")
         return 0
