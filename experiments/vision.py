@@ -2,6 +2,7 @@
 
     python experiments/vision.py --preset quick --out results
     python experiments/vision.py --preset paper --out results      # GPU machine
+    python experiments/vision.py --preset quick --configs 60 --seeds 3 --oracle-configs 12 --out results/vision_cpu
 
 Sizes (configurations, seeds, batch sizes) come from the reproduction preset; the
 experiment itself is `jaxtouch.experiments.vision.run_vision`.
@@ -21,12 +22,32 @@ def main(argv=None) -> int:
     parser.add_argument("--oracle-objective", default="occluded", choices=["occluded", "total"],
                         help="what the oracle minimises (default: the occluded vertices' error)")
     parser.add_argument("--policies", default="random,learned,oracle", help="comma-separated policies")
+    parser.add_argument("--configs", type=int, default=None,
+                        help="test configurations of random/learned (default: the preset's)")
+    parser.add_argument("--seeds", type=int, default=None, help="evaluation seeds of random/learned (default: the preset's)")
+    parser.add_argument("--oracle-configs", type=int, default=None, help="oracle configurations (default: the preset's)")
+    parser.add_argument("--oracle-seeds", type=int, default=None, help="oracle seeds (default: the preset's)")
+    parser.add_argument("--oracle-sampled", type=int, default=None,
+                        help="oracle candidates scored per step, drawn at random (default: the preset's; "
+                             "0: every vertex, the exact oracle)")
     args = parser.parse_args(argv)
 
     from jaxtouch.experiments import assets, presets, results
     from jaxtouch.experiments import vision as vision_exp
 
     config = presets.get_preset(args.preset)
+    overrides = {k: v for k, v in {"active_configs": args.configs, "active_seeds": args.seeds,
+                                    "oracle_configs": args.oracle_configs, "oracle_seeds": args.oracle_seeds}.items()
+                 if v is not None}
+    for name, value in overrides.items():
+        if value < 1:
+            parser.error(f"--{name.replace('active_', '').replace('_', '-')} must be at least 1, got {value}")
+    if args.oracle_sampled is not None:
+        if args.oracle_sampled < 0:
+            parser.error(f"--oracle-sampled must be 0 or more, got {args.oracle_sampled}")
+        overrides["oracle_sampled_candidates"] = args.oracle_sampled or None
+    if overrides:
+        config = dataclasses.replace(config, **overrides)
     store = assets.Assets(config, args.out)
     exp = vision_exp.VisionExperimentConfig(oracle_objective=args.oracle_objective,
                                             policies=tuple(p.strip() for p in args.policies.split(",") if p.strip()))

@@ -278,3 +278,23 @@ def test_active_rollout_cache_key_changes_with_the_models(tmp_path):
     gp_stamp = _models_stamp("gp", "rope", est, assets)
     assets.baselines = lambda obj: (2.0, {"ls": np.zeros(2, np.float32)})
     assert _models_stamp("gp", "rope", est, assets) != gp_stamp
+
+
+def test_markdown_cells_escape_pipes():
+    text = tables.markdown_table(["a", "b"], [["|x| <= 6", "plain"]])
+    rows = [line for line in text.splitlines() if "x" in line]
+    assert rows == ["| \\|x\\| <= 6 | plain |"]
+    assert tables.markdown_table(["a"], [["already \\| escaped"]]).endswith("| already \\| escaped |")
+
+
+def test_summary_names_failed_checks(tmp_path):
+    """A claim that fails on a check alone (no number beyond the spread) says which check failed."""
+    from jaxtouch.experiments import report
+
+    learned, oracle = {"mean": 5.0, "std": 0.5, "per_seed": [4.5, 5.5]}, {"mean": 40.0, "std": 1.0, "per_seed": [39.0, 41.0]}
+    doc = {"budgets": [10], "gain_vs_random": {"learned": learned, "oracle": oracle},
+           "reduction_vs_random": {"learned": [learned], "oracle": [oracle]}, "policies": {}}
+    results.write_result(tmp_path, "vision", doc, [], preset="test")
+    text = report.write_report(tmp_path).read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| Vision available"))
+    assert "does not hold" in row and "fails: oracle placement" in row and "\\|oracle gain\\|" in row

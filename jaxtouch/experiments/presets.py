@@ -131,16 +131,14 @@ def quick() -> ReproduceConfig:
     Expected result: every section of the report filled. Estimation numbers over 30
     configurations x 3 seeds; cheap policies over 15 configurations x 2 seeds; the oracle
     over 3 configurations x 2 seeds and, to fit a CPU, scoring 32 random candidates per step
-    (a lower bound on the full oracle, flagged in the report). The vision experiment is off
-    until a vision+touch checkpoint is shipped. Runtime on the 2-core CPU: see the README.
+    (a lower bound on the full oracle, flagged in the report). The vision experiment uses the
+    shipped `checkpoints/cloth/vision` (64 depth points per frame) and the cached renders
+    `data/cloth_vision.npz`, at the same sizes. Runtime on the 2-core CPU: see the README.
     """
     return ReproduceConfig(
         name="quick", data="shipped", train=False,
         estimation_seeds=3, estimation_configs=30,
         active_seeds=2, active_configs=15, oracle_seeds=2, oracle_configs=3, oracle_sampled_candidates=32,
-        # No vision+touch checkpoint is shipped yet (its training is GPU work: `jaxtouch
-        # train-vision`); the report's vision section says so instead of failing the run.
-        vision=False,
     )
 
 

@@ -153,9 +153,11 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
         "",
         "## Summary",
         "",
-        tables.markdown_table(["claim", "verdict", "numbers differing beyond the spread"], [
+        tables.markdown_table(["claim", "verdict", "numbers differing beyond the spread; checks that fail"], [
             [c.title or c.statement, c.verdict,
-             ", ".join(x.label for x in c.differing_cells) or "none"] for c in all_claims]),
+             "; ".join(filter(None, [", ".join(x.label for x in c.differing_cells),
+                                     ", ".join(f"fails: {k.description}" for k in c.checks if k.passed is False)]))
+             or "none"] for c in all_claims]),
         "",
         "## What a seed is",
         "",

@@ -41,9 +41,14 @@ def mark(stat: dict | None, reference) -> str:
     return " †" if distance > tol + 1e-9 else ""
 
 
+def _cell(value) -> str:
+    """A table cell: a literal '|' in the text is escaped so it cannot split the cell."""
+    return str(value).replace("\\|", "|").replace("|", "\\|")
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    lines = ["| " + " | ".join(_cell(h) for h in header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
 
