@@ -89,3 +89,33 @@ def test_shipped_cloth_ensemble_is_far_below_idw_at_ten_touches():
     idw = jax.jit(jax.vmap(lambda t: idw_reconstruct(est.spec, t, power)))(touches)
     e_ours, e_idw = float(jnp.mean(mean_vertex_error(ours, test))), float(jnp.mean(mean_vertex_error(idw, test)))
     assert percent_reduction(e_ours, e_idw) >= CLOTH_MIN_REDUCTION_VS_IDW_PCT, (e_ours, e_idw)
+
+
+VISION_MAX_ERROR_RATIO = 0.95
+"""Vision+touch error / touch-only error at K = 10 on the first 40 test configurations, seed 0
+(measured 0.82: 42.6 vs 52.2 mm; the depth frame helps most when touches are few, see the README)."""
+
+
+def test_shipped_vision_estimator_matches_its_cache_and_beats_touch_alone():
+    """The shipped depth cache was rendered from the shipped cloth data with the estimator's own
+    camera; with one noisy frame, ten random touches reconstruct better than touch alone."""
+    from jaxtouch import vision, vision_train
+
+    dataset = data.load("cloth")
+    cache = vision.load_vision(vision.vision_path("cloth"), dataset)     # raises on another dataset
+    vest = vision_train.load("cloth")
+    meta = vest.metadata
+    assert meta["dataset"] == {**meta["dataset"], "path": "data/cloth.npz", "sha256": dataset_hash(dataset)}
+    assert meta["vision_sha256"] == cache.dataset_sha256 and vest.camera == cache.camera
+    assert meta["steps_done"] == vest.train_config.steps == 2500 and vest.train_config.members == 5
+
+    test_ranges = jnp.asarray(cache.select(dataset.split == "test").ranges[:40].reshape(40, -1))
+    test = jnp.asarray(dataset.test.positions[:40])
+    keys = jax.random.split(jax.random.key(0), test.shape[0])
+    touches = jax.vmap(random_touches, in_axes=(0, 0, None, None))(keys, test, 10, 10)
+    frames = jax.vmap(vest.observe)(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), test_ranges)
+    with_vision = jax.jit(jax.vmap(lambda t, f: vest.ensemble.belief(vest.params, t, f).mean))(touches, frames)
+    touch_only = jax.jit(jax.vmap(lambda t: jaxtouch.load("cloth").belief_fn()(t).mean))(touches)
+    e_vision = float(jnp.mean(mean_vertex_error(with_vision, test)))
+    e_touch = float(jnp.mean(mean_vertex_error(touch_only, test)))
+    assert e_vision <= VISION_MAX_ERROR_RATIO * e_touch, (e_vision, e_touch)
