@@ -219,14 +219,17 @@ def test_weighted_oracle_matches_a_plain_loop_and_its_sampled_form():
     touches = random_touches(jax.random.key(3), truth_v, 3, 8)
     ctx = PolicyContext(belief=belief_fn(touches), touches=touches, grid=jnp.asarray(spec.grid_coords()),
                         belief_fn=belief_fn, truth=Truth(vertices=truth_v, noise=noise))
-    exact = np.asarray(vexp.WeightedOraclePolicy(weights=weights).scores(ctx, jax.random.key(4)))
-    loop = [-float(mean_vertex_error(belief_fn(touches.add(c, truth_v[c] + noise[c])).mean, truth_v, weights))
-            for c in range(spec.n_vertices)]
+    def scores(policy, key):
+        return np.asarray(jax.jit(lambda k: policy.scores(ctx, k))(key))
+
+    exact = scores(vexp.WeightedOraclePolicy(weights=weights), jax.random.key(4))
+    error = jax.jit(lambda c: mean_vertex_error(belief_fn(touches.add(c, truth_v[c] + noise[c])).mean, truth_v, weights))
+    loop = [-float(error(c)) for c in range(spec.n_vertices)]           # one candidate at a time
     np.testing.assert_allclose(exact, loop, rtol=1e-5, atol=1e-7)
-    batched = np.asarray(vexp.WeightedOraclePolicy(weights=weights, batch_size=7).scores(ctx, jax.random.key(4)))
+    batched = scores(vexp.WeightedOraclePolicy(weights=weights, batch_size=7), jax.random.key(4))
     np.testing.assert_allclose(batched, exact, rtol=1e-5, atol=1e-7)
 
-    sampled = np.asarray(vexp.WeightedOraclePolicy(weights=weights, sampled=10).scores(ctx, jax.random.key(5)))
+    sampled = scores(vexp.WeightedOraclePolicy(weights=weights, sampled=10), jax.random.key(5))
     scored = np.isfinite(sampled)
     assert scored.sum() == 10
     assert not np.any(scored & np.asarray(ctx.touched()))
