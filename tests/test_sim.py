@@ -186,6 +186,12 @@ def test_rope_curl_straight_u_and_loop():
     assert float(rope_curl(jnp.asarray(straight))) == pytest.approx(0.0, abs=1e-3)
     assert float(rope_curl(jnp.asarray(u))) == pytest.approx(1.0 - 1.0 / 39, abs=CURL_TOL)
     assert float(rope_curl(jnp.asarray(loop))) == pytest.approx(2.0 - 2.0 / 39, abs=CURL_TOL)
+    # Nearly straight: 38 bends of 1e-4 rad, in float32 (arccos of the dot product reads each as
+    # about 3e-4 or 0, whatever the rounding gives; atan2 of cross and dot resolves it).
+    theta = 1e-4 * np.arange(39)
+    bent = np.concatenate([[[0.0, 0.0, 0.0]], np.cumsum(0.025 * np.stack(
+        [np.cos(theta), np.sin(theta), 0 * theta], -1), axis=0)]).astype(np.float32)
+    assert float(rope_curl(jnp.asarray(bent))) == pytest.approx(38e-4 / np.pi, rel=1e-2)
 
 
 def test_pieces_merge_into_the_one_run_dataset(tmp_path, capsys):

@@ -101,11 +101,14 @@ def _samples(x, triangles):
 
 def rope_curl(x):
     """Total turning angle of a polyline (N, 3), in half turns: sum of the angles between
-    consecutive segments, divided by pi."""
+    consecutive segments, divided by pi.
+
+    Each angle is atan2(|a x b|, a . b), accurate at every angle; arccos of the normalised dot
+    product loses half the float32 digits near zero (an angle below about 5e-4 rad reads as
+    noise), which made the curl of a nearly straight rope depend on rounding."""
     seg = x[1:] - x[:-1]
-    unit = seg / jnp.maximum(jnp.linalg.norm(seg, axis=-1, keepdims=True), 1e-12)
-    cos = jnp.clip(jnp.sum(unit[1:] * unit[:-1], axis=-1), -1.0, 1.0)
-    return jnp.sum(jnp.arccos(cos)) / np.pi
+    a, b = seg[:-1], seg[1:]
+    return jnp.sum(jnp.arctan2(jnp.linalg.norm(jnp.cross(a, b), axis=-1), jnp.sum(a * b, axis=-1))) / np.pi
 
 
 def occluded_fraction(x, cfg: SimConfig):
