@@ -4,7 +4,7 @@ Run by tests/test_sharding.py in a subprocess with
 `XLA_FLAGS=--xla_force_host_platform_device_count=4 JAX_PLATFORMS=cpu` (the device count
 is fixed when JAX starts, so it cannot be changed inside the pytest process):
 
-    python tests/sharding_check.py {train,rollout,mjx,all} OUT_DIR
+    python tests/sharding_check.py {train,rollout,mjx,simulate,all or a comma list} OUT_DIR
 
 It writes OUT_DIR/<workload>.npz with `sharded_*` and `single_*` arrays and
 OUT_DIR/<workload>.json with facts about the sharded outputs (device sets, shard counts,
@@ -204,8 +204,8 @@ CHECKS = {"train": check_train, "rollout": check_rollout, "mjx": check_mjx, "sim
 if __name__ == "__main__":
     workload, out_dir = sys.argv[1], Path(sys.argv[2])
     out_dir.mkdir(parents=True, exist_ok=True)
-    # 'all' runs every check in this one process: one JAX start-up instead of three.
-    for name in CHECKS if workload == "all" else [workload]:
+    # 'all' (or a comma list) runs those checks in this one process: one JAX start-up.
+    for name in CHECKS if workload == "all" else workload.split(","):
         t0 = time.perf_counter()
         CHECKS[name](out_dir)
         print(f"{name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)

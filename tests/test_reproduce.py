@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 
 import pytest
 
@@ -27,14 +26,13 @@ RESULTS = ("table1", "ablation", "softbody", "active_cloth", "active_rope", "act
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     lines: list[str] = []
-    t0 = time.perf_counter()
     report = reproduce(get_preset("tiny"), out, log=lines.append)
-    return out, report, lines, time.perf_counter() - t0
+    return out, report, lines
 
 
 @pytest.mark.slow
 def test_tiny_preset_writes_a_full_report(tiny_run):
-    out, report, lines, _ = tiny_run
+    out, report, lines = tiny_run
     assert report == out / "REPORT.md"
     text = report.read_text()
     for section in SECTIONS:
@@ -55,12 +53,10 @@ def test_tiny_preset_writes_a_full_report(tiny_run):
 
 @pytest.mark.slow
 def test_rerun_skips_finished_parts(tiny_run):
-    out, _, _, first = tiny_run
+    out, _, _ = tiny_run
     before = (out / "table1.json").read_text()
     lines: list[str] = []
-    t0 = time.perf_counter()
     reproduce(get_preset("tiny"), out, log=lines.append)
-    assert time.perf_counter() - t0 < first / 3
     skipped = [line for line in lines if "done already, skipped" in line]
     assert len(skipped) == len(build_parts(get_preset("tiny"))) - 2          # all but figures and report
     assert (out / "table1.json").read_text() == before

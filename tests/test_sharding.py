@@ -34,15 +34,30 @@ MJX_QPOS_ATOL = 1e-5
 HELPER = Path(__file__).with_name("sharding_check.py")
 
 
+TEST_ONLY_FLAGS = ("--xla_backend_optimization_level", "--xla_llvm_disable_expensive_passes")
+"""XLA flags tests/conftest.py adds to shorten compiles. The dataset-generation check runs
+without them: the crumpling rollout is chaotic, and with LLVM's optimisation off the sharded
+and one-device programs round a few contact steps differently (measured 4.9e-5 m on 7 of 720
+coordinates), while the production build agrees to SIM_POSITION_ATOL."""
+
+
+def run_helper(workloads: str, out: Path, production_flags: bool = False):
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    if production_flags:
+        flags = [f for f in flags if not f.startswith(TEST_ONLY_FLAGS)]
+    flags.append(f"--xla_force_host_platform_device_count={SIMULATED_DEVICES}")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=" ".join(flags))
+    proc = subprocess.run([sys.executable, str(HELPER), workloads, str(out)], env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"sharding helper failed ({workloads}):\n{proc.stderr[-4000:]}"
+
+
 @pytest.fixture(scope="module")
 def sharded_results(tmp_path_factory) -> Path:
-    """Run every workload of the helper once, on 4 simulated devices, in one subprocess."""
+    """Run every workload of the helper once, on 4 simulated devices (two subprocesses)."""
     out = tmp_path_factory.mktemp("sharding")
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={SIMULATED_DEVICES}")
-    proc = subprocess.run([sys.executable, str(HELPER), "all", str(out)], env=env,
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, f"sharding helper failed:\n{proc.stderr[-4000:]}"
+    run_helper("train,rollout,mjx", out)
+    run_helper("simulate", out, production_flags=True)
     return out
 
 
