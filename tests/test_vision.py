@@ -196,6 +196,25 @@ def test_experiment_end_to_end_tiny(tmp_path):
     assert "Occluded vertices' mean error" in text and "touch only, random" in text
     assert f"scores {rc.oracle_sampled_candidates} random untouched candidates" in text
     assert "verdict: **not measured**" not in text
+    # Finished chunks are kept under .partial/: a rerun past its time limit reuses them, a
+    # missing chunk stops it cleanly, and the recomputed chunk gives the same result.
+    import time
+
+    def measured(doc):                                   # the payload less its wall times
+        if isinstance(doc, dict):
+            return {k: measured(v) for k, v in doc.items() if k != "seconds"}
+        return [measured(v) for v in doc] if isinstance(doc, list) else doc
+
+    store = assets_lib.Assets(rc, tmp_path, log=lambda line: None)
+    store.deadline = time.time() - 1.0
+    assert measured(vexp.run_vision(store, "cloth", cfg)[0]) == measured(payload)
+    chunks = sorted((tmp_path / ".partial").glob("vtest-vision_cloth-oracle-*/chunk*.npz"))
+    assert len(chunks) == 1
+    chunks[0].unlink()
+    with pytest.raises(assets_lib.TimeLimitReached, match="vision oracle: stopped after 0/1"):
+        vexp.run_vision(store, "cloth", cfg)
+    store.deadline = None
+    assert measured(vexp.run_vision(store, "cloth", cfg)[0]) == measured(payload)
 
 
 def test_weighted_oracle_matches_a_plain_loop_and_its_sampled_form():

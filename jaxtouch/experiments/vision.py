@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -46,7 +47,8 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch import acquisition, policies, rollout
 from jaxtouch.errors import JaxtouchError
-from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_per_step
+from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_per_step, save_raw
+from jaxtouch.experiments.assets import TimeLimitReached
 from jaxtouch.experiments.configs import stable_id
 from jaxtouch.experiments.results import stat
 from jaxtouch.metrics import mean_vertex_error
@@ -214,8 +216,16 @@ def vision_estimator(assets, obj: str, vd: VisionData, cfg: VisionExperimentConf
     return est
 
 
-def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, log):
+_OUTPUTS = ("occluded", "total", "vision_occluded", "vision_total")
+
+
+def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, log, cache_dir=None, deadline=None):
     """Roll `name` out on every (seed, configuration) in chunks of one compiled shape.
+
+    Args (beyond the rollout's own):
+      cache_dir: if given, every finished chunk is saved there and reused by a rerun (the
+        directory name carries the models' fingerprint), so a cut-off run keeps its chunks.
+      deadline: `time.time()` after which no new chunk starts (raises TimeLimitReached).
 
     Returns numpy arrays: occluded (S, B, budget - initial + 1), total (same), vision-only
     occluded (S, B) and total (S, B).
@@ -232,13 +242,33 @@ def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, 
     with tqdm(total=total, desc=f"vision {name}", unit="rollout", dynamic_ncols=True) as bar:
         for start in range(0, total, chunk):
             keep = min(chunk, total - start)
-            idx = np.arange(start, start + chunk) % total       # the last chunk wraps; extras dropped
-            cfg_idx = index[idx]
-            out = fn(*params, vertices[cfg_idx], flat_keys[idx], occluded[cfg_idx], ranges[cfg_idx])
-            outs.append([np.asarray(x)[:keep] for x in jax.device_get(out)])
+            cached = None if cache_dir is None else Path(cache_dir) / f"chunk{start:06d}.npz"
+            if cached is not None and cached.is_file():
+                with np.load(cached) as z:
+                    outs.append([z[k] for k in _OUTPUTS])
+            else:
+                if deadline is not None and time.time() > deadline:
+                    raise TimeLimitReached(f"vision {name}: stopped after {start}/{total} rollouts")
+                idx = np.arange(start, start + chunk) % total       # the last chunk wraps; extras dropped
+                cfg_idx = index[idx]
+                out = fn(*params, vertices[cfg_idx], flat_keys[idx], occluded[cfg_idx], ranges[cfg_idx])
+                outs.append([np.asarray(x)[:keep] for x in jax.device_get(out)])
+                if cached is not None:
+                    save_raw(cached, dict(zip(_OUTPUTS, outs[-1])))
             bar.update(keep)
     stacked = [np.concatenate([o[i] for o in outs]) for i in range(4)]
     return [x.reshape((seeds, b) + x.shape[1:]) for x in stacked]
+
+
+def _stamp(*trees) -> str:
+    """Short fingerprint of the models and settings a policy's vision rollouts depend on, so
+    cached chunks under .partial/ are never reused after any of them changes."""
+    h = hashlib.sha256()
+    for tree in trees:
+        for leaf in jax.tree.leaves(tree):
+            h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes() if hasattr(leaf, "shape") else repr(leaf).encode())
+        h.update(repr(jax.tree.structure(tree)).encode())
+    return h.hexdigest()[:12]
 
 
 def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None = None):
@@ -290,9 +320,13 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
         chunk = rc.oracle_batch_size if name == "oracle" else rc.batch_size
         assets.log(f"vision/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")
         t0 = time.perf_counter()
+        cache = Path(assets.out_dir) / ".partial" / (
+            f"{rc.name}-vision_{obj}-{name}-{n_configs}x{seeds}-c{chunk}-s{sampled}-"
+            f"{_stamp(vest.params, touch_est.params, policy_params, acq_config, cfg)}")
         occ, tot, v_occ, v_tot = _evaluate(name, kwargs, (vest.params, touch_est.params, policy_params),
                                            vertices[:n_configs], all_keys[:seeds, :n_configs], occluded[:n_configs],
-                                           ranges[:n_configs], chunk, assets.log)
+                                           ranges[:n_configs], chunk, assets.log, cache_dir=cache,
+                                           deadline=getattr(assets, "deadline", None))
         seconds = time.perf_counter() - t0
         results[name] = {"occluded": occ[..., columns], "total": tot[..., columns], "vision_occluded": v_occ,
                          "vision_total": v_tot}
