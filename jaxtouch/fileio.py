@@ -46,3 +46,14 @@ def atomic_path(path: str | os.PathLike, *, directory: bool = False):
         else:
             tmp.unlink(missing_ok=True)
         raise
+
+
+def display_path(path) -> str:
+    """How a checkpoint or result file records an input path: relative to the source tree when it
+    lies inside it (shipped data and models, so the record reads the same on every clone), else
+    as given."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)

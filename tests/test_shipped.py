@@ -119,3 +119,13 @@ def test_shipped_vision_estimator_matches_its_cache_and_beats_touch_alone():
     e_vision = float(jnp.mean(mean_vertex_error(with_vision, test)))
     e_touch = float(jnp.mean(mean_vertex_error(touch_only, test)))
     assert e_vision <= VISION_MAX_ERROR_RATIO * e_touch, (e_vision, e_touch)
+
+
+def test_result_files_name_shipped_data_and_models_relative_to_the_tree(tmp_path):
+    """Result provenance reads the same on every clone: shipped files as repo-relative paths."""
+    from jaxtouch.experiments.assets import Assets
+    from jaxtouch.experiments.presets import get_preset
+
+    prov = Assets(get_preset("quick"), tmp_path, log=lambda line: None).provenance("rope")
+    assert prov["data"] == "data/rope.npz"
+    assert prov["xattn"]["path"] == "checkpoints/rope/xattn"

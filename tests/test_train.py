@@ -98,7 +98,7 @@ def test_checkpoints_record_in_tree_inputs_relative_to_the_source_tree(tmp_path)
     from pathlib import Path
 
     from jaxtouch import data as data_lib
-    from jaxtouch.cli._checks import display_path
+    from jaxtouch.fileio import display_path
 
     assert display_path(data_lib.dataset_path("cloth")) == str(Path("data") / "cloth.npz")
     assert display_path(tmp_path / "x.npz") == str(tmp_path / "x.npz")

@@ -11,16 +11,6 @@ from pathlib import Path
 from jaxtouch.errors import JaxtouchError
 
 
-def display_path(path) -> str:
-    """How a checkpoint records an input path: relative to the source tree when it lies inside
-    it (shipped data and models, so a config reads the same on every clone), else as given."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        return str(Path(path).resolve().relative_to(root))
-    except ValueError:
-        return str(path)
-
-
 def require_positive(args, *names: str) -> None:
     """Every `args.<name>` that is set (not None) is at least 1."""
     for name in names:

@@ -63,7 +63,7 @@ def run(args) -> int:
 
     import jaxtouch
     from jaxtouch import baselines, data
-    from jaxtouch.cli._checks import display_path
+    from jaxtouch.fileio import display_path
     from jaxtouch.errors import DatasetError, JaxtouchError
     from jaxtouch.objects import get_object
 

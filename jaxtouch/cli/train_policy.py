@@ -57,7 +57,8 @@ def run(args) -> int:
     import jax
 
     from jaxtouch import acquisition, data, estimator
-    from jaxtouch.cli._checks import display_path, refuse_existing, require_positive
+    from jaxtouch.cli._checks import refuse_existing, require_positive
+    from jaxtouch.fileio import display_path
     from jaxtouch.objects import get_object
 
     spec = get_object(args.object)

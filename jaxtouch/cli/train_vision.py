@@ -35,7 +35,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from jaxtouch import vision
-    from jaxtouch.cli._checks import display_path, object_dataset, refuse_existing, require_positive
+    from jaxtouch.cli._checks import object_dataset, refuse_existing, require_positive
+    from jaxtouch.fileio import display_path
     from jaxtouch.model import ModelConfig
     from jaxtouch.objects import get_object
     from jaxtouch.train import TrainConfig

@@ -24,6 +24,7 @@ from jaxtouch import data as data_lib
 from jaxtouch.data import Dataset
 from jaxtouch.experiments.configs import candidate_batch, evaluation_order, prefix
 from jaxtouch.experiments.presets import ReproduceConfig
+from jaxtouch.fileio import display_path
 from jaxtouch.objects import get_object
 
 Log = Callable[[str], None]
@@ -66,7 +67,7 @@ class Assets:
     def data_source(self, obj: str) -> str:
         if self.config.data == "synthetic":
             return f"synthetic({obj}, n={self.config.synthetic_configs}, seed={self.config.seed})"
-        return str(data_lib.dataset_path(obj))
+        return display_path(data_lib.dataset_path(obj))
 
     @functools.lru_cache(maxsize=None)
     def test_order(self, obj: str) -> np.ndarray:
@@ -212,7 +213,7 @@ class Assets:
         out: dict[str, Any] = {"data": self.data_source(obj), "n_test": int(len(self.dataset(obj).test))}
         for arch in archs:
             est = self.estimator(obj, arch)
-            out[arch] = {"path": str(est.path), "members": est.members, "steps": est.train_config.steps,
+            out[arch] = {"path": display_path(est.path), "members": est.members, "steps": est.train_config.steps,
                          "training_seed": est.train_config.seed, "width": est.model_config.width}
         return out
 

@@ -51,6 +51,7 @@ from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_p
 from jaxtouch.experiments.assets import TimeLimitReached
 from jaxtouch.experiments.configs import stable_id
 from jaxtouch.experiments.results import stat
+from jaxtouch.fileio import display_path
 from jaxtouch.metrics import mean_vertex_error
 from jaxtouch.objects import get_object
 from jaxtouch.rollout import PolicyContext
@@ -403,7 +404,7 @@ def _summarize(results, meta, budgets, cfg, vest, touch_est, ids, occluded_all, 
                        "total_error": [stat(touch["total"].mean(axis=1)[:, j]) for j in range(len(budgets))]},
         "vision_vs_touch_only": [stat(vision_gain[:, j]) for j in range(len(budgets))],
         "claim": claim,
-        "models": {"vision": {"path": str(vest.path), "members": int(jax.tree_util.tree_leaves(vest.params)[0].shape[0]),
+        "models": {"vision": {"path": display_path(vest.path), "members": int(jax.tree_util.tree_leaves(vest.params)[0].shape[0]),
                               "steps": vest.train_config.steps, "width": vest.ensemble.config.width},
                    **assets.provenance(obj)},
     }
