@@ -72,6 +72,15 @@ def test_select_parts_by_name_and_group():
     assert not any(p.group == "train" for p in build_parts(get_preset("quick")))
 
 
+def test_protocol_preset_is_paper_without_training():
+    import dataclasses
+
+    paper, protocol = get_preset("paper"), get_preset("protocol")
+    assert not protocol.train and not any(p.group == "train" for p in build_parts(protocol))
+    assert dataclasses.replace(protocol, name="paper", train=True) == paper
+    assert [p.name for p in build_parts(protocol)] == [p.name for p in build_parts(paper) if p.group != "train"]
+
+
 def test_cli_errors(tmp_path, capsys):
     assert main(["reproduce", "--preset", "nope", "--out", str(tmp_path)]) == 2
     assert "jaxtouch: error: unknown preset 'nope'" in capsys.readouterr().err
@@ -102,3 +111,5 @@ def test_a_part_with_missing_input_fails_alone(tmp_path, monkeypatch):
         reproduce(get_preset("quick"), tmp_path, only=["softbody", "report"], log=lambda _: None)
     text = (tmp_path / "REPORT.md").read_text()
     assert "Soft body: +71 to +80% vs GPIS | not measured" in text
+    # No figures part ran, so the report links no picture that is not there.
+    assert "](figures/" not in text and "Not drawn in this directory" in text

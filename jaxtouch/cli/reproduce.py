@@ -9,7 +9,8 @@ def register(subparsers) -> None:
         description="Run the paper's experiments and write DIR/REPORT.md with the paper's numbers beside ours. "
                     "Finished parts are skipped, so rerunning continues an interrupted run.")
     p.add_argument("--preset", default="quick", help="quick (shipped models, CPU, ~10 min), paper (full protocol, "
-                                                     "trains from scratch, GPU) or tiny (tests)")
+                                                     "trains from scratch, GPU), protocol (paper's sizes on the "
+                                                     "shipped models) or tiny (tests)")
     p.add_argument("--out", required=True, help="results directory (REPORT.md, *.json, *.csv, figures/)")
     p.add_argument("--only", default=None,
                    help="comma-separated parts or groups (train, experiment, output) to run; see --list")

@@ -233,8 +233,8 @@ def vision_claims(results: Results) -> list[Claim]:
         cells=(_cell("learned vs random, occluded vertices", (lo, hi), learned),),
         checks=(Check("oracle placement is within the learned policy's gain band of random "
                       f"(|oracle gain| <= {hi:.0f}%)", None if _mean(oracle) is None else abs(_mean(oracle)) <= hi),),
-        note="" if doc is not None else "Not run in this reproduction: the vision experiment writes vision.json "
-                                        "(jaxtouch/experiments/vision.py, a separate issue).")]
+        note="" if doc is not None else "Not run in this reproduction: the vision experiment "
+                                        "(`--only vision`) writes vision.json.")]
 
 
 def build_claims(results: Results) -> list[Claim]:

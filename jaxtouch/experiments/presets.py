@@ -159,7 +159,20 @@ def paper() -> ReproduceConfig:
     )
 
 
-PRESETS = {"tiny": tiny, "quick": quick, "paper": paper}
+def protocol() -> ReproduceConfig:
+    """The paper's evaluation protocol on the shipped models: `paper` without the training.
+
+    Command: `jaxtouch reproduce --preset protocol --out DIR` (or a part of it with `--only`).
+    Machine: the estimation parts (table1, ablation, softbody: the whole test split x 3 seeds)
+    run on a 2-core CPU in minutes; the active-sensing parts (exact oracle, 10 seeds) want a GPU.
+    Expected result: the shipped estimators were trained with the paper's schedule, so the
+    estimation numbers are those a `paper` run's own models would be measured at, up to the
+    training seed's spread.
+    """
+    return dataclasses.replace(paper(), name="protocol", train=False)
+
+
+PRESETS = {"tiny": tiny, "quick": quick, "paper": paper, "protocol": protocol}
 
 
 def get_preset(name: str) -> ReproduceConfig:

@@ -215,8 +215,13 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
         out += _oracle_note(vd)
     out += [_claim_block(c) for c in by_section.get("Vision available", [])]
     out += ["## Figures", ""]
+    drawn = run_info.get("figures")          # None: rendered without a directory, embed all
     for key, (rel, caption) in FIGURES.items():
-        out += [f"![{caption}]({rel})", "", caption, ""]
+        if drawn is None or key in drawn:
+            out += [f"![{caption}]({rel})", "", caption, ""]
+        else:
+            out += [f"{caption} Not drawn in this directory: `jaxtouch reproduce --only figures` draws it "
+                    "from the result files.", ""]
     qd = results.get("qualitative")
     if qd:
         errs = "; ".join(f"config {i}: random {r * 1000:.1f} mm, learned {l * 1000:.1f} mm" for i, r, l in zip(
@@ -232,7 +237,8 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
 def write_report(results_dir: str | os.PathLike, run_info: dict[str, Any] | None = None) -> Path:
     """Render REPORT.md from the results in `results_dir`, atomically; returns its path."""
     path = Path(results_dir) / "REPORT.md"
-    run_info = {**(run_info or {}), "training_rows": training_times(results_dir)}
+    run_info = {**(run_info or {}), "training_rows": training_times(results_dir),
+                "figures": [key for key, (rel, _) in FIGURES.items() if (Path(results_dir) / rel).is_file()]}
     text = render(read_all(results_dir), run_info)
     with atomic_path(path) as tmp:
         tmp.write_text(text)
