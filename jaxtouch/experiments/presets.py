@@ -149,12 +149,16 @@ def paper() -> ReproduceConfig:
     (the README lists the GPU sequence; each piece is resumable and skips finished work).
     Machine: one GPU (H100); wall time measured and stated in the README.
     Expected result: Table I / ablation / soft body over the whole test split x 3 seeds;
-    active sensing over the whole test split x 10 seeds for every policy.
+    active sensing over the whole test split x 10 seeds for every deployable policy and x 5
+    seeds (the first 5 of those 10, so paired) for the exact oracle: the paper asks for "up to
+    10 seeds", and the oracle, an upper bound rather than a policy one deploys, is two thirds of
+    the run's GPU time at 10 (cloth 2,000 rollouts at 7.35/s, the vision oracle's at 2.3/s on
+    the H200), which would not fit one session's 30 minutes of device time.
     """
     return ReproduceConfig(
         name="paper", data="shipped", train=True,
         estimation_seeds=3, estimation_configs=None,
-        active_seeds=10, active_configs=None, oracle_seeds=10, oracle_configs=None,
+        active_seeds=10, active_configs=None, oracle_seeds=5, oracle_configs=None,
         batch_size=64, oracle_batch_size=8,
     )
 
@@ -164,7 +168,7 @@ def protocol() -> ReproduceConfig:
 
     Command: `jaxtouch reproduce --preset protocol --out DIR` (or a part of it with `--only`).
     Machine: the estimation parts (table1, ablation, softbody: the whole test split x 3 seeds)
-    run on a 2-core CPU in minutes; the active-sensing parts (exact oracle, 10 seeds) want a GPU.
+    run on a 2-core CPU in minutes; the active-sensing parts (exact oracle, 5 seeds) want a GPU.
     Expected result: the shipped estimators were trained with the paper's schedule, so the
     estimation numbers are those a `paper` run's own models would be measured at, up to the
     training seed's spread.
