@@ -57,7 +57,8 @@ class Ensemble:
         Returns:
           The parameter pytree; every leaf has shape (M, ...).
         """
-        return jax.vmap(self.init_member)(jax.random.split(key, members))
+        # One compiled program, not one eager dispatch (and compile) per initializer primitive.
+        return jax.jit(jax.vmap(self.init_member))(jax.random.split(key, members))
 
     def apply_member(self, member_params, touches: Touches) -> Float[Array, "N 3"]:
         """One member's reconstruction from one padded touch set."""

@@ -91,7 +91,8 @@ class VisionEnsemble:
 
     def init(self, key: PRNGKeyArray, members: int):
         """Independently initialised parameters of `members` members (every leaf (M, ...))."""
-        return jax.vmap(self.init_member)(jax.random.split(key, members))
+        # One compiled program, not one eager dispatch (and compile) per initializer primitive.
+        return jax.jit(jax.vmap(self.init_member))(jax.random.split(key, members))
 
     def apply_member(self, member_params, touches: Touches, vision: VisionPoints) -> Float[Array, "N 3"]:
         return self.model.apply(member_params, touches, vision, self.query_grid)
