@@ -27,8 +27,13 @@ one() {  # one NAME ARGS...: bench_sim with what is left of the budget
   pack
 }
 W1=${SIM_WORLDS:-1024}
-one cloth    --objects cloth    --worlds "$W1" --c-worlds 4 --no-settle
-one rope     --objects rope     --worlds "$W1" --c-worlds 4 --no-settle
-one softbody --objects softbody --worlds "$W1" --c-worlds 4 --no-settle
-one cloth_settle --objects cloth --worlds "${SETTLE_WORLDS:-256}" --c-worlds 2 --c-settle-worlds 2
+# STAGES picks and orders the stages, e.g. STAGES="cloth_settle rope_settle softbody_settle"
+# once the world-steps rows are in (carry .wcache/warpcache.tgz so the Warp compile is skipped).
+for stage in ${STAGES:-cloth rope softbody cloth_settle}; do
+  case $stage in
+    cloth|rope|softbody) one "$stage" --objects "$stage" --worlds "$W1" --c-worlds 4 --no-settle ;;
+    *_settle) one "$stage" --objects "${stage%_settle}" --worlds "${SETTLE_WORLDS:-256}" --c-worlds 2 --c-settle-worlds 2 ;;
+    *) echo "unknown stage $stage" >&2; exit 2 ;;
+  esac
+done
 ls -la "$OUT"; cat "$B/stages.txt"; grep -h "world-steps" "$B"/*.log
