@@ -6,7 +6,6 @@ MJX-warp compiles its Warp kernels on first use (~40 s on an idle CPU, cached in
 
 from __future__ import annotations
 
-import jax
 import numpy as np
 import pytest
 
@@ -21,6 +20,10 @@ floor/obstacle contact, metres (measured 8.7e-7 on CPU; the positions are stored
 CLOTH_TOL = 1e-4
 """Self-colliding cloth after 20 steps, metres (measured 1.9e-7); contact is chaotic, so only a
 short horizon is compared to a tight tolerance."""
+
+CONTACT_TOL = 1e-6
+"""Cloth pressed into the floor (400 contacts), MJX-warp with CG vs C with Newton after 20 steps,
+metres (measured 1.1e-7)."""
 
 SOFTBODY_TOL = 1e-5
 """Soft body after 80 steps (5 chunks of 16), metres (measured 1.1e-7)."""
@@ -57,6 +60,34 @@ def test_mjx_matches_c_from_identical_worlds(which, tol, request):
     np.testing.assert_allclose(x, xc, atol=tol, rtol=0)
     start = scene.rest_positions + params.qpos0.reshape(WORLDS, -1, 3)
     assert np.max(np.linalg.norm(x - start, axis=-1)) > 0.001      # it fell: not a still state
+
+
+@pytest.mark.timeout(600)
+def test_mjx_cg_matches_c_newton_in_floor_contact(cloth):
+    import mujoco
+
+    scene, params, runner = cloth
+    # The cloth's MJX-warp solver is CG (its Newton factorizes a dense 1200 x 1200 Hessian);
+    # C MuJoCo runs Newton. With every vertex pressed into the floor both find one solution.
+    assert scene.config.mjx_solver == "cg" and runner._mj_model.opt.solver == mujoco.mjtSolver.mjSOL_CG
+    qpos = params.qpos0.reshape(WORLDS, -1, 3).copy()
+    start = scene.rest_positions[None] + qpos
+    qpos[..., 2] += 0.9 * scene.config.radius - start[..., 2]
+    far = np.array(params.obstacle_pos, copy=True)
+    far[:, 0] += 1.5                                                 # the obstacle out of the way
+    pressed = params.replace(qpos0=qpos.reshape(WORLDS, -1), obstacle_pos=far)
+    x, codes, chunks = runner.run_batch(pressed)
+    xc, codes_c, chunks_c = backend_c.simulate_c(scene, pressed)
+    np.testing.assert_array_equal(codes, codes_c)
+    np.testing.assert_allclose(x, xc, atol=CONTACT_TOL, rtol=0)
+    start = scene.rest_positions[None] + qpos
+    assert np.max(np.linalg.norm(x - start, axis=-1)) > 1e-4         # the contacts pushed it
+
+
+def test_unknown_mjx_solver_is_refused():
+    scene = build_scene(get_sim_config("rope").replace(mjx_solver="sor"))
+    with pytest.raises(ValueError, match="unknown mjx_solver 'sor'"):
+        MjxRunner(scene, batch_size=1)
 
 
 @pytest.mark.timeout(600)

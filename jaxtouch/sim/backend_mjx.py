@@ -126,6 +126,7 @@ class MjxRunner:
         # `run_batch` logs one line before the first, compiling, call instead.
         warp.config.quiet = True
         warp.config.log_level = warp.LOG_WARNING
+        import mujoco
         from mujoco import mjx
 
         if batch_size < 1:
@@ -137,6 +138,10 @@ class MjxRunner:
         self.log = log
         self._mjx = mjx
         self._mj_model = scene.model()
+        solvers = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+        if self.cfg.mjx_solver not in solvers:
+            raise ValueError(f"unknown mjx_solver {self.cfg.mjx_solver!r}: expected one of {sorted(solvers)}")
+        self._mj_model.opt.solver = solvers[self.cfg.mjx_solver]
         mx = mjx.put_model(self._mj_model, impl="warp")
         # Overflows are read from the per-world mask and rejected; the kernels' printf for
         # every step of an overflowing world would only flood the log.

@@ -83,6 +83,12 @@ class SimConfig:
     """Constraint rows per world in the MJX-warp buffers (overflow rejects the world)."""
     max_attempts: int = 20
     """Samples tried per configuration slot before simulate gives up."""
+    mjx_solver: str = "newton"
+    """Constraint solver of the MJX-warp backend: 'newton' or 'cg' (C MuJoCo always runs Newton,
+    which it factorizes sparsely). MuJoCo Warp's Newton factorizes a dense nv x nv Hessian, so for
+    the flex objects with hundreds of dofs CG is the faster of the two: 400-vertex cloth (nv = 1200)
+    on the 2-core CPU, one world, 20 steps, 10.4 vs 1.0 steps/s from a crumpled state with ~400
+    contacts and 41 vs 3.9 world-steps/s in free fall (`benchmarks/bench_sim.py --mjx-solvers`)."""
 
     @property
     def n_vertices(self) -> int:
@@ -114,7 +120,7 @@ SIM_CONFIGS: dict[str, SimConfig] = {
         selfcollide=True, friction=0.8, timestep=0.002, chunk_steps=4, crumple_time=2.4,
         max_time=5.0, settle_speed=0.03, settle_chunks=12, n_actions=3, action_kind="fold",
         obstacle_prob=1.0, drop_height=(0.05, 0.25),
-        max_tilt=0.5, offset=0.12, scene_bound=2.0, naconmax=4000, njmax=12000,
+        max_tilt=0.5, offset=0.12, scene_bound=2.0, naconmax=4000, njmax=12000, mjx_solver="cg",
     ),
     "rope": SimConfig(
         object="rope", count=(40, 1, 1), spacing=0.025, dim=1, mass=0.1, radius=0.008,
@@ -130,7 +136,7 @@ SIM_CONFIGS: dict[str, SimConfig] = {
         selfcollide=False, friction=1.0, timestep=5e-4, chunk_steps=16, crumple_time=1.6,
         max_time=5.0, settle_speed=0.03, settle_chunks=12, n_actions=2, action_kind="squeeze",
         obstacle_prob=0.7, drop_height=(0.01, 0.1),
-        max_tilt=3.1416, offset=0.1, scene_bound=2.0, naconmax=1000, njmax=4000,
+        max_tilt=3.1416, offset=0.1, scene_bound=2.0, naconmax=1000, njmax=4000, mjx_solver="cg",
     ),
 }
 
