@@ -5,7 +5,11 @@ Both backends run the same worlds (`sample_worlds`, seed 0) side by side in one 
 - world-steps/s: every world advanced over a fixed horizon of `--horizon-chunks` control
   chunks from its initial state (the crumple phase: grabs, falls, contacts). C MuJoCo on one
   thread (one core); MJX-warp on the default JAX device, `--worlds` worlds in one batch,
-  timed after a warm-up call so compilation is excluded (its time is reported apart).
+  timed after a warm-up call so compilation is excluded (its time is reported apart). The
+  default 25 chunks are mostly the drop: the cloth makes no contact in them (C MuJoCo, 8 worlds
+  of seed 0: 0 contacts in the first 25 chunks, 290-560 at the end), the rope and the soft body
+  a few tens; `--horizon-chunks 150` takes in the fall onto the obstacle. `--mjx-solvers
+  newton,cg` times both MJX-warp constraint solvers on the same worlds.
 - settled configs/s: the worlds run to the end of the settle test (`run_world` /
   `MjxRunner.run_batch`), accepted worlds divided by the wall time. C on one core with
   `--c-settle-worlds` worlds; MJX with the whole batch. Skipped with `--no-settle`.
@@ -96,6 +100,9 @@ def main() -> None:
     parser.add_argument("--c-settle-worlds", type=int, default=2, help="C worlds run to settling")
     parser.add_argument("--horizon-chunks", type=int, default=25)
     parser.add_argument("--backends", default="c,mjx")
+    parser.add_argument("--mjx-solvers", default="",
+                        help="comma list of MJX-warp constraint solvers (newton,cg) run side by side, one row "
+                             "each (mjx_warp_<solver>); default: the object's configured solver (row mjx_warp)")
     parser.add_argument("--no-settle", action="store_true", help="only world-steps/s")
     parser.add_argument("--out", default=None, help="JSON output path")
     args = parser.parse_args()
@@ -118,12 +125,18 @@ def main() -> None:
             res["c_1core"] = bench_c(cfg, scene, _subset(params, args.c_worlds), horizon_cfg, horizon_scene,
                                      args.c_settle_worlds, not args.no_settle)
         if "mjx" in backends:
-            res["mjx_warp"] = bench_mjx(cfg, scene, _subset(params, args.worlds), horizon_cfg, horizon_scene,
-                                        not args.no_settle)
+            solvers = [s for s in args.mjx_solvers.split(",") if s] or [None]
+            for solver in solvers:
+                key = "mjx_warp" if solver is None else f"mjx_warp_{solver}"
+                c, h = (cfg, horizon_cfg) if solver is None else (cfg.replace(mjx_solver=solver),
+                                                                  horizon_cfg.replace(mjx_solver=solver))
+                res[key] = bench_mjx(c, build_scene(c), _subset(params, args.worlds), h, build_scene(h),
+                                     not args.no_settle)
+                res[key]["solver"] = c.mjx_solver
         record["results"][name] = res
         for backend, r in res.items():
             settled = f"{r['settled_per_s']:.3f} settled/s" if "settled_per_s" in r else ""
-            print(f"{name:9s} {backend:9s} {r['world_steps_per_s']:10.0f} world-steps/s  {settled}", flush=True)
+            print(f"{name:9s} {backend:16s} {r['world_steps_per_s']:10.0f} world-steps/s  {settled}", flush=True)
     if args.out:
         with atomic_path(args.out) as tmp:
             with open(tmp, "w") as f:

@@ -27,11 +27,13 @@ one() {  # one NAME ARGS...: bench_sim with what is left of the budget
   pack
 }
 W1=${SIM_WORLDS:-1024}
+# The world-steps stages time both MJX-warp solvers side by side (MJX_SOLVERS, default newton,cg).
 # STAGES picks and orders the stages, e.g. STAGES="cloth_settle rope_settle softbody_settle"
 # once the world-steps rows are in (carry .wcache/warpcache.tgz so the Warp compile is skipped).
 for stage in ${STAGES:-cloth rope softbody cloth_settle}; do
   case $stage in
-    cloth|rope|softbody) one "$stage" --objects "$stage" --worlds "$W1" --c-worlds 4 --no-settle ;;
+    cloth|rope|softbody) one "$stage" --objects "$stage" --worlds "$W1" --c-worlds 4 --no-settle \
+                           --mjx-solvers "${MJX_SOLVERS:-newton,cg}" ;;
     *_settle) one "$stage" --objects "${stage%_settle}" --worlds "${SETTLE_WORLDS:-256}" --c-worlds 2 --c-settle-worlds 2 ;;
     *) echo "unknown stage $stage" >&2; exit 2 ;;
   esac
