@@ -12,10 +12,17 @@
 # a part in progress then keeps its finished chunks); GUARD_S (default 540) kills a part that
 # cannot stop by itself (a training run), so the packing always happens within the call.
 # (A CPU smoke test: PRESET=tiny GUARD_S=60 W=/tmp/jtw OUT=/tmp/outp bash experiments/gpu_paper.sh)
-source scripts/gpu/env.sh
+# RESUME=1 (a follow-up call on the machine the run is on, carrying a MuJoCo part in place of
+# .paper) exits 7 at once, starting nothing, where the machine went cold: carry .paper then.
+# (Any .gpu3 part carried too is staged by env.sh: see there.)
+MJX_OPTIONAL=1 source scripts/gpu/env.sh
 R="$W/results"
 if [[ ! -d "$R" ]] && compgen -G ".paper/paper_run.tgz.*" >/dev/null; then
   mkdir -p "$R" && cat .paper/paper_run.tgz.* | tar -xzf - -C "$R" || exit 3
+fi
+if [[ ${RESUME:-0} == 1 && ! -d "$R" ]]; then
+  echo "RESUME=1 but no run on this machine ($R) and no .paper carried: carry [\".paper\", \".whl\"]" >&2
+  exit 7
 fi
 mkdir -p "$R"
 only=()

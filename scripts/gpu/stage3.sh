@@ -4,6 +4,7 @@
 #   call 1: carry [".gpu3/p1"], command: mkdir -p /tmp/gpu-parts && cp .gpu3/p1/* /tmp/gpu-parts/
 #   call 2: carry [".gpu3/p2"], command: cp .gpu3/p2/* /tmp/gpu-parts/
 #   call 3: carry [".gpu3/p3", ".whl"], command: bash scripts/gpu/<stage>.sh  (env.sh installs)
+# (or carry each part beside another GPU script's own call: env.sh keeps p1/p2 and installs with p3)
 set -euo pipefail
 [[ -d .gpu/part1 ]] || bash ../shared/gpu/stage-mjx.sh
 rm -rf .gpu3 && mkdir -p .gpu3/p1 .gpu3/p2 .gpu3/p3
