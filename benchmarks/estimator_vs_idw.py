@@ -16,7 +16,6 @@ import json
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxtouch import data
 from jaxtouch.baselines import fit_idw_power, idw_reconstruct

@@ -9,7 +9,7 @@ import pytest
 from jaxtouch import checkpoint, data
 from jaxtouch.ensemble import Ensemble
 from jaxtouch.errors import CheckpointError
-from jaxtouch.estimator import Estimator, load
+from jaxtouch.estimator import load
 from jaxtouch.model import ModelConfig
 from jaxtouch.objects import get_object
 from jaxtouch.touch import random_touches

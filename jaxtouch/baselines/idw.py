@@ -20,7 +20,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, Float
 
 from jaxtouch.baselines.touchsets import sample_touch_sets, train_positions
 from jaxtouch.data import Dataset
