@@ -6,7 +6,10 @@ benchmark's seed-0 worlds), then restarts both engines from C's settled position
 velocity, with the world's obstacle in place, and prints the fastest vertex's speed every 100
 steps and how far the cloth drifted. On the development CPU (session 33), world 0, 1,000 steps
 (2 s): C 0.005 to 0.016 m/s with one excursion to 0.065, drift 1.8 cm; MJX-warp (CG) 0.076 to
-0.155 m/s, drift 2.5 cm (the settle threshold is 0.03 m/s). About 2.5 min on 2 cores.
+0.155 m/s, drift 2.5 cm (the settle threshold is 0.03 m/s). At that state C finds 516 contacts
+(246 flex self-contacts, 179 with the floor, 91 with the capsule obstacle), MJX-warp 267 (50, 179,
+38): the MuJoCo Warp inside mujoco-mjx 3.17 misses most of the cloth's self-contacts and more than
+half of its contacts with the obstacle. About 2.5 min on 2 cores.
 
     PYTHONPATH=. python benchmarks/mjx_cloth_rest.py --world 0 --steps 1000 --solver cg
 """
@@ -75,6 +78,29 @@ def main() -> None:
         m_speed.append(fastest(dx.qvel))
     m_drift = float(np.abs(np.asarray(dx.qpos) - q0).max())
 
+    # Contacts at the restart state, by kind: flex self-contacts, then per geom (floor, obstacles).
+    d0 = mujoco.MjData(m)
+    d0.qpos[:], d0.mocap_pos[:] = q0, mocap
+    mujoco.mj_forward(m, d0)
+    dx0 = mjx.forward(mx, mjx.make_data(m, impl="warp", naconmax=cfg.naconmax, njmax=cfg.njmax).replace(
+        qpos=jnp.asarray(q0, jnp.float32), mocap_pos=jnp.asarray(mocap, jnp.float32)))
+    n = int(np.asarray(dx0._impl.nacon).ravel()[0])
+    names = {gid: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, gid) for gid in range(m.ngeom)}
+
+    def kinds(flex, geom):
+        self_contacts = int(np.sum((flex[:, 0] >= 0) & (flex[:, 1] >= 0)))
+        per_geom = {}
+        for g in geom:
+            gid = int(g[0]) if g[0] >= 0 else int(g[1])
+            if gid >= 0:
+                per_geom[names[gid]] = per_geom.get(names[gid], 0) + 1
+        return f"{len(flex)} contacts: {self_contacts} flex self-contacts, " + ", ".join(
+            f"{k} {v}" for k, v in sorted(per_geom.items()))
+
+    con = d0.contact[:d0.ncon]
+    print("contacts at the restart state:")
+    print("  C MuJoCo :", kinds(np.asarray(con.flex), np.asarray(con.geom)))
+    print("  MJX-warp :", kinds(np.asarray(dx0._impl.contact__flex)[:n], np.asarray(dx0._impl.contact__geom)[:n]))
     print(f"fastest vertex every 100 steps (m/s; settle threshold {cfg.settle_speed}), solver {args.solver}:")
     print("  C MuJoCo :", " ".join(f"{v:.4f}" for v in c_speed), f"| drift {c_drift * 100:.2f} cm")
     print("  MJX-warp :", " ".join(f"{v:.4f}" for v in m_speed), f"| drift {m_drift * 100:.2f} cm")

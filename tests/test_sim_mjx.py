@@ -146,3 +146,45 @@ def test_bucket_sizes():
     assert [bucket_size(n, 1024) for n in (1, 3, 50, 65, 1000, 1024, 4000)] == [64, 64, 64, 128, 1024, 1024, 1024]
     assert [bucket_size(n, 2) for n in (1, 2, 3)] == [1, 2, 2]
     assert bucket_size(300, 256) == 256
+
+
+@pytest.mark.timeout(600)
+def test_mjx_warp_caps_cloth_self_contacts_at_maxconpair():
+    """A known limitation of the MuJoCo Warp inside mujoco-mjx 3.17, pinned so that a change shows.
+
+    It keeps at most mjMAXCONPAIR (50) contacts of a flex with itself (farthest-point sampling,
+    `collision_flex.py`), where C MuJoCo keeps every element pair's: a folded cloth loses almost
+    all of its self-support under MJX-warp, which is why MJX-warp settles so few cloth worlds
+    (README, "Simulated datasets"; `benchmarks/mjx_cloth_rest.py`). If this fails because
+    MJX-warp now finds C's self-contacts, MJX-warp cloth generation should be measured again.
+    """
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco import mjx
+
+    cfg = get_sim_config("cloth")
+    scene = build_scene(cfg)
+    r = cfg.radius
+    # The sheet folded in half on the floor: the x > 0 half mirrored over the other, 1.8 r above it.
+    x = scene.rest_positions.copy()
+    upper = x[:, 0] > 0
+    x[:, 2] = 0.9 * r
+    x[upper, 0] *= -1
+    x[upper, 2] += 1.8 * r
+    qpos = (x - scene.rest_positions).ravel()
+    m = scene.model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    flex = np.asarray(d.contact.flex)[: d.ncon]
+    c_self = int(np.sum((flex[:, 0] >= 0) & (flex[:, 1] >= 0)))
+
+    mx = mjx.put_model(m, impl="warp")
+    dx = mjx.make_data(m, impl="warp", naconmax=cfg.naconmax, njmax=cfg.njmax)
+    dx = mjx.forward(mx, dx.replace(qpos=jnp.asarray(qpos, jnp.float32)))
+    n = int(np.asarray(dx._impl.nacon).ravel()[0])
+    flex = np.asarray(dx._impl.contact__flex)[:n]
+    mjx_self = int(np.sum((flex[:, 0] >= 0) & (flex[:, 1] >= 0)))
+    assert c_self > 1000                                              # measured 4,440
+    assert mjx_self == mujoco.mjMAXCONPAIR == 50
+    assert n - mjx_self == 200                                        # floor contacts, one per lower vertex
