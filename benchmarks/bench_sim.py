@@ -44,13 +44,20 @@ def _subset(params, n):
     return jax.tree_util.tree_map(lambda a: a[:n], params)
 
 
-def bench_c(cfg, scene, params, horizon_cfg, horizon_scene, settle_worlds, settle: bool):
+def _outcomes(codes) -> dict[str, int]:
+    """How many worlds ended with each outcome (ok, unstable, escaped, overflow, unsettled)."""
+    from jaxtouch.sim import status
+
+    return {name: int(np.sum(np.asarray(codes) == code)) for code, name in status.NAMES.items()}
+
+
+def bench_c(cfg, scene, params, horizon_cfg, horizon_scene, horizon_worlds, settle_worlds, settle: bool):
     from jaxtouch.sim import status
     from jaxtouch.sim.backend_c import simulate_c
 
-    n = int(params.qpos0.shape[0])
+    n = horizon_worlds
     t = time.perf_counter()
-    simulate_c(horizon_scene, params, workers=1)
+    simulate_c(horizon_scene, _subset(params, n), workers=1)
     dt = time.perf_counter() - t
     out = {"world_steps_per_s": n * horizon_cfg.max_chunks * cfg.chunk_steps / dt, "horizon_worlds": n}
     if settle:
@@ -59,7 +66,8 @@ def bench_c(cfg, scene, params, horizon_cfg, horizon_scene, settle_worlds, settl
         _, codes, chunks = simulate_c(scene, part, workers=1)
         dt = time.perf_counter() - t
         ok = int(np.sum(codes == status.OK))
-        out.update(settled_per_s=ok / dt, settle_worlds=settle_worlds, settled=ok, settle_seconds=dt,
+        out.update(settled_per_s=ok / dt, settle_worlds=settle_worlds, settled=ok, outcomes=_outcomes(codes),
+                   settle_seconds=dt,
                    settle_world_steps_per_s=float(np.sum(chunks)) * cfg.chunk_steps / dt)
     return out
 
@@ -87,7 +95,8 @@ def bench_mjx(cfg, scene, params, horizon_cfg, horizon_scene, settle: bool):
         dt = time.perf_counter() - t
         ok = int(np.sum(codes == status.OK))
         # Includes the compile of the full-length segment scan (shapes as above, another config).
-        out.update(settled_per_s=ok / dt, settle_worlds=n, settled=ok, settle_seconds_incl_compile=dt,
+        out.update(settled_per_s=ok / dt, settle_worlds=n, settled=ok, outcomes=_outcomes(codes),
+                   settle_seconds_incl_compile=dt,
                    settle_sim_seconds=float(np.max(chunks)) * cfg.chunk_time)
     return out
 
@@ -122,7 +131,7 @@ def main() -> None:
         params = _params(cfg, scene, n)
         res = {}
         if "c" in backends:
-            res["c_1core"] = bench_c(cfg, scene, _subset(params, args.c_worlds), horizon_cfg, horizon_scene,
+            res["c_1core"] = bench_c(cfg, scene, params, horizon_cfg, horizon_scene, args.c_worlds,
                                      args.c_settle_worlds, not args.no_settle)
         if "mjx" in backends:
             solvers = [s for s in args.mjx_solvers.split(",") if s] or [None]
@@ -135,7 +144,10 @@ def main() -> None:
                 res[key]["solver"] = c.mjx_solver
         record["results"][name] = res
         for backend, r in res.items():
-            settled = f"{r['settled_per_s']:.3f} settled/s" if "settled_per_s" in r else ""
+            settled = ""
+            if "settled_per_s" in r:
+                rest = ", ".join(f"{k} {v}" for k, v in r["outcomes"].items() if v and k != "ok")
+                settled = f"{r['settled_per_s']:.3f} settled/s ({r['settled']}/{r['settle_worlds']} settled{'; ' + rest if rest else ''})"
             print(f"{name:9s} {backend:16s} {r['world_steps_per_s']:10.0f} world-steps/s  {settled}", flush=True)
     if args.out:
         with atomic_path(args.out) as tmp:
