@@ -22,10 +22,21 @@ aggregated (round 0 touches at random). An optional listwise ranking term (softm
 cross-entropy between predicted and oracle orderings) weights what the policy actually
 uses, the ordering of candidates within a state.
 
-Example:
-    >>> params, history = train(spec, est.ensemble.belief, est.params, train_vertices, AcquisitionConfig(),
-    ...                         TRAIN_PRESETS["default"], jax.random.key(0))   # doctest: +SKIP
-    >>> save("checkpoints/cloth/acquisition", params, AcquisitionConfig(), meta={"object": "cloth"})
+Example (a seconds-long schedule on the shipped rope estimator; the shipped policies were
+trained with `TRAIN_PRESETS["default"]`):
+    >>> import tempfile
+    >>> import jaxtouch
+    >>> est = jaxtouch.load("rope")
+    >>> train_vertices = jaxtouch.data.load("rope").train.positions
+    >>> schedule = TrainConfig(rounds=2, configs_per_round=2, steps_per_round=10, batch_states=4, budget=3)
+    >>> params, history = train(est.spec, est.ensemble.belief, est.params, train_vertices, AcquisitionConfig(),
+    ...                         schedule, jax.random.key(0), log=None)
+    >>> len(history["collection_final_error"]), len(history["loss"])   # per round, per Adam step
+    (2, 20)
+    >>> path = save(Path(tempfile.mkdtemp()) / "acquisition", params, AcquisitionConfig(), meta={"object": "rope"})
+    >>> restored, config, meta = load(path)
+    >>> config == AcquisitionConfig(), meta["object"]
+    (True, 'rope')
 """
 
 from __future__ import annotations

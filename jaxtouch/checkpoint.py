@@ -14,8 +14,14 @@ Every failure a user can cause (missing, truncated or mismatched files) raises
 `CheckpointError` with one line.
 
 Example:
-    >>> save("/tmp/ck", params, {"kind": "demo"})                      # doctest: +SKIP
-    >>> restore("/tmp/ck", jax.eval_shape(lambda: params))             # doctest: +SKIP
+    >>> import tempfile
+    >>> params = {"w": np.ones((2, 3), np.float32), "b": np.zeros(3, np.float32)}
+    >>> path = save(Path(tempfile.mkdtemp()) / "ck", params, {"kind": "demo"})
+    >>> read_config(path)["kind"]
+    'demo'
+    >>> restored = restore(path, jax.eval_shape(lambda: params))
+    >>> restored["w"].shape, restored["b"].dtype
+    ((2, 3), dtype('float32'))
 """
 
 from __future__ import annotations

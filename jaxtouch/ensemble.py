@@ -11,7 +11,7 @@ scan (the EER oracle vmaps `belief` over hundreds of candidate touch sets).
 Example:
     >>> ens = Ensemble(ModelConfig(grid_shape=(20, 20), width=32))
     >>> params = ens.init(jax.random.key(0), members=5)
-    >>> belief = ens.belief(params, Touches.empty(16))
+    >>> belief = jax.jit(ens.belief)(params, Touches.empty(16))
     >>> belief.mean.shape, belief.variance.shape
     ((400, 3), (400,))
 """

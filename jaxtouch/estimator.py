@@ -6,9 +6,10 @@
 
 Example:
     >>> import jaxtouch
-    >>> est = jaxtouch.load("cloth")                                        # doctest: +SKIP
+    >>> est = jaxtouch.load("cloth")
     >>> belief = est.reconstruct([0, 19, 210], [[0, 0, .1], [.7, 0, .1], [.4, .4, .2]])
-    >>> belief.mean.shape, belief.variance.shape                            # ((400, 3), (400,))
+    >>> belief.mean.shape, belief.variance.shape
+    ((400, 3), (400,))
 """
 
 from __future__ import annotations

@@ -20,8 +20,11 @@ def atomic_path(path: str | os.PathLike, *, directory: bool = False):
     """Yield a temporary path beside `path`; move it onto `path` only if the block succeeds.
 
     Example:
-        >>> with atomic_path("mesh.ply") as tmp:      # doctest: +SKIP
-        ...     write_ply(tmp, mesh)
+        >>> path = Path(tempfile.mkdtemp()) / "notes.txt"
+        >>> with atomic_path(path) as tmp:
+        ...     _ = tmp.write_text("all or nothing")
+        >>> path.read_text()
+        'all or nothing'
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

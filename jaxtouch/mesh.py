@@ -24,10 +24,15 @@ Files:
   maintain_order=True)` to keep unreferenced vertices and the vertex order.
 
 Example:
-    >>> spec = get_object("cloth")
-    >>> surface_faces(spec).shape
+    >>> import tempfile
+    >>> import jaxtouch
+    >>> est = jaxtouch.load("cloth")
+    >>> surface_faces(est.spec).shape
     (722, 3)
-    >>> export("mesh.ply", spec, belief.mean, belief.variance)   # doctest: +SKIP
+    >>> belief = est.reconstruct([0, 19, 210], [[0, 0, .1], [.7, 0, .1], [.4, .4, .2]])
+    >>> files = export(Path(tempfile.mkdtemp()) / "mesh.obj", est.spec, belief.mean, belief.variance)
+    >>> [f.name for f in files]
+    ['mesh.obj', 'mesh.variance.csv']
 """
 
 from __future__ import annotations

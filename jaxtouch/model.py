@@ -30,8 +30,8 @@ Example:
     >>> config = ModelConfig(grid_shape=spec.grid_shape)
     >>> model = build_model(config)
     >>> touches = Touches.empty(8)
-    >>> params = model.init(jax.random.key(0), touches, grid_coords(spec.grid_shape))
-    >>> model.apply(params, touches, grid_coords(spec.grid_shape)).shape
+    >>> params = jax.jit(model.init)(jax.random.key(0), touches, grid_coords(spec.grid_shape))
+    >>> jax.jit(model.apply)(params, touches, grid_coords(spec.grid_shape)).shape
     (400, 3)
 """
 

@@ -12,8 +12,19 @@ memory. `candidate_errors_loop` is the same computation as a plain Python loop, 
 reference the tests and the benchmark compare against.
 
 Example:
-    >>> errors = candidate_errors(belief_fn, touches, vertices, noise)   # doctest: +SKIP
-    >>> best = choose(-errors, touches.touched(N))
+    >>> import jaxtouch
+    >>> from jaxtouch.rollout import choose
+    >>> from jaxtouch.touch import random_touches, touch_noise
+    >>> est = jaxtouch.load("rope")
+    >>> vertices = jnp.asarray(jaxtouch.data.load("rope").test.positions[0])
+    >>> noise = touch_noise(jax.random.key(1), est.spec.n_vertices)
+    >>> touches = random_touches(jax.random.key(2), vertices, 3, capacity=8)
+    >>> errors = jax.jit(candidate_errors, static_argnums=0)(est.belief_fn(), touches, vertices, noise)
+    >>> errors.shape
+    (40,)
+    >>> best = choose(-errors, touches.touched(est.spec.n_vertices))   # the lowest error, untouched
+    >>> bool(touches.touched(est.spec.n_vertices)[best])
+    False
 """
 
 from __future__ import annotations

@@ -20,8 +20,15 @@ function (`ctx.belief_fn`), so it always scores with the estimator being evaluat
 | oracle | the lowest true error after the touch (`jaxtouch.oracle`), uses ground truth | EER upper bound |
 
 Example:
-    >>> policy = make("variance", spec)                                     # doctest: +SKIP
-    >>> result = rollout(policy, belief_fn, spec, vertices, jax.random.key(0), budget=15)
+    >>> import jax.numpy as jnp
+    >>> import jaxtouch
+    >>> from jaxtouch.rollout import rollout
+    >>> est = jaxtouch.load("rope")
+    >>> policy = make("variance", est.spec)
+    >>> vertices = jnp.asarray(jaxtouch.data.load("rope").test.positions[0])
+    >>> result = rollout(policy, est.belief_fn(), est.spec, vertices, jax.random.key(0), budget=8)
+    >>> result.errors.shape, result.vertex_ids.shape
+    ((8,), (8,))
 """
 
 from __future__ import annotations

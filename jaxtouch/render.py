@@ -9,7 +9,17 @@ It uses matplotlib's object API (Figure + Agg canvas) rather than pyplot, so it 
 global state and is safe to call from the viewer's server threads.
 
 Example:
-    >>> render("view.png", spec, belief, touches, suggestion)      # doctest: +SKIP
+    >>> import tempfile
+    >>> import jaxtouch
+    >>> from jaxtouch.robot import touch_set
+    >>> est = jaxtouch.load("cloth")
+    >>> touches = touch_set(est.spec, [0, 19, 210], [[0, 0, .1], [.7, 0, .1], [.4, .4, .2]])
+    >>> belief = est.reconstruct(touches.vertex_ids, touches.positions)
+    >>> suggestion = est.next_touch(touches, "variance")
+    >>> path = render(Path(tempfile.mkdtemp()) / "view.png", est.spec, belief.mean, belief.variance,
+    ...               touches, suggestion.vertex)
+    >>> path.name
+    'view.png'
 """
 
 from __future__ import annotations

@@ -18,8 +18,14 @@ also saved chunk by chunk under DIR/.partial/, so even one long policy resumes. 
 time limit, no new chunk or part starts after it: the run stops cleanly and the same
 command continues it.
 
-Example:
-    >>> reproduce(get_preset("quick"), "results/quick")        # doctest: +SKIP
+Example (the experiment parts of the "quick" preset, then the whole run: about 7 minutes on
+a 2-core CPU, writing results/quick, so not run here):
+    >>> from jaxtouch.experiments.presets import get_preset
+    >>> config = get_preset("quick")
+    >>> [part.name for part in select(build_parts(config), ["experiment"])]  # doctest: +NORMALIZE_WHITESPACE
+    ['table1', 'ablation', 'softbody', 'active_cloth', 'active_rope', 'active_softbody',
+     'occlusion', 'qualitative', 'vision']
+    >>> reproduce(config, "results/quick")        # doctest: +SKIP
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ one touch that is better than any of them. `TouchSet.counts` keeps n per vertex.
 Example:
     >>> spec = get_object("cloth")
     >>> ts = touch_set(spec, [0, 19, 0], [[0, 0, .1], [.7, 0, .1], [0, 0, .12]])
-    >>> ts.vertex_ids.tolist(), ts.counts.tolist(), ts.positions[0, 2].round(3)
+    >>> ts.vertex_ids.tolist(), ts.counts.tolist(), round(float(ts.positions[0, 2]), 3)
     ([0, 19], [2, 1], 0.11)
 """
 
@@ -395,8 +395,13 @@ class Decider:
     """A compiled next-touch decision for one estimator and policy.
 
     Example:
-        >>> decide = Decider(jaxtouch.load("cloth"), "learned")          # doctest: +SKIP
-        >>> decide(touch_set(spec, ids, positions), jax.random.key(0)).vertex
+        >>> import jax, jaxtouch
+        >>> est = jaxtouch.load("cloth")
+        >>> decide = Decider(est, "learned")
+        >>> ts = touch_set(est.spec, [0, 19, 210], [[0, 0, .1], [.7, 0, .1], [.4, .4, .2]])
+        >>> suggestion = decide(ts, jax.random.key(0))
+        >>> suggestion.vertex in ts.vertex_ids, len(suggestion.candidates)
+        (False, 397)
     """
 
     def __init__(self, estimator, policy: str = "learned", *, acquisition_path=None):

@@ -16,10 +16,15 @@ The rollout masks touched vertices to -inf and takes the argmax, so no policy ca
 a vertex that is already touched.
 
 Example:
-    >>> spec = get_object("rope")                                  # doctest: +SKIP
-    >>> run = jax.jit(functools.partial(evaluate, policy, belief_fn, spec, budget=8, seeds=3))
+    >>> import jaxtouch
+    >>> from jaxtouch.policies import make
+    >>> est = jaxtouch.load("rope")
+    >>> spec, belief_fn = est.spec, est.belief_fn()
+    >>> test_vertices = jnp.asarray(jaxtouch.data.load("rope").test.positions[:4])
+    >>> run = jax.jit(functools.partial(evaluate, make("variance", spec), belief_fn, spec, budget=8, seeds=3))
     >>> result = run(test_vertices, jax.random.key(0))
-    >>> result.errors.shape                                         # (3, B, 8)
+    >>> result.errors.shape                                         # (seeds, B, budget)
+    (3, 4, 8)
 """
 
 from __future__ import annotations

@@ -33,11 +33,21 @@ process holds whole (datasets are loaded from the same file, keys derive from th
 seed), so `shard_batch`/`replicate` build global arrays from each process's local slices
 and `to_host` all-gathers results back to every process.
 
-Example:
-    >>> mesh = make_mesh(MeshConfig(devices="auto"))             # doctest: +SKIP
-    >>> run = jax.jit(functools.partial(evaluate_sharded, policy, belief_fn, spec,
+Example (on one CPU the mesh has one device; the same code spreads over all of a host's GPUs):
+    >>> import functools
+    >>> import jaxtouch
+    >>> from jaxtouch.policies import make
+    >>> est = jaxtouch.load("rope")
+    >>> spec, belief_fn = est.spec, est.belief_fn()
+    >>> test_vertices = jnp.asarray(jaxtouch.data.load("rope").test.positions[:4])
+    >>> mesh = make_mesh(MeshConfig(devices="auto"))
+    >>> mesh.axis_names
+    ('batch',)
+    >>> run = jax.jit(functools.partial(evaluate_sharded, make("variance", spec), belief_fn, spec,
     ...                                 budget=8, seeds=3, mesh=mesh))
-    >>> result = run(test_vertices, jax.random.key(0))            # errors (3, B, 8)
+    >>> result = run(test_vertices, jax.random.key(0))
+    >>> result.errors.shape                                       # (seeds, B, budget)
+    (3, 4, 8)
 """
 
 from __future__ import annotations
@@ -311,8 +321,14 @@ def shard_worlds(fn: Callable, mesh: Mesh, in_axes: Any = 0) -> Callable:
       The sharded function. The global batch must divide by `mesh.size` (`pad_batch`).
 
     Example:
-        >>> step = shard_worlds(run_worlds, mesh, in_axes=(None, 0))  # doctest: +SKIP
-        >>> qpos = jax.jit(step)(replicate(mx, mesh), shard_batch(qpos0, mesh))
+        A toy batched function standing in for an MJX world step (`scale` replicated,
+        the worlds `x` split, the batch padded to a multiple of the device count):
+
+        >>> mesh = make_mesh(MeshConfig(devices="auto"))
+        >>> step = shard_worlds(lambda scale, x: scale * x, mesh, in_axes=(None, 0))
+        >>> x, n = pad_batch(jnp.arange(5.0), mesh.size)
+        >>> unpad_batch(jax.jit(step)(replicate(jnp.float32(2), mesh), shard_batch(x, mesh)), n)
+        Array([0., 2., 4., 6., 8.], dtype=float32)
     """
     def sharded(*args):
         # check_vma off: FFI calls (Warp) carry no replication rule; outputs are per-device anyway.

@@ -14,11 +14,17 @@ curves.png). While training, resumable state lives beside it in `.<name>.trainin
 is saved every `checkpoint_every` steps; rerunning the same command continues from there.
 
 Example:
+    >>> import tempfile
     >>> from jaxtouch import data
     >>> from jaxtouch.model import ModelConfig
     >>> ds = data.synthetic("rope", 64, seed=0)
     >>> est = train(ds, ModelConfig(grid_shape=(40, 1), width=32),
-    ...             TrainConfig(steps=20, batch_size=8, members=2), "/tmp/rope-demo")  # doctest: +SKIP
+    ...             TrainConfig(steps=20, batch_size=8, members=2, log_every=10),
+    ...             Path(tempfile.mkdtemp()) / "rope-demo", progress=False)
+    >>> est.members, est.metadata["steps_done"]
+    (2, 20)
+    >>> est.reconstruct([0, 39], [[0, 0, 0], [1, 0, 0]]).mean.shape
+    (40, 3)
 """
 
 from __future__ import annotations

@@ -28,8 +28,11 @@ the ray hits the cloth first): the experiment is about the cloth's own occlusion
 about separating it from the table.
 
 Example:
-    >>> ds = data.synthetic("cloth", 4)                                 # doctest: +SKIP
+    >>> from jaxtouch import data
+    >>> ds = data.synthetic("cloth", 4)
     >>> vd = render_dataset(ds, CameraConfig())
+    >>> vd.ranges.shape, vd.visible.shape
+    ((4, 64, 64), (4, 400))
     >>> pts = observe(jax.random.key(0), jnp.asarray(vd.ranges[0]), CameraConfig(), points=256)
     >>> pts.positions.shape, int(pts.mask.sum()) > 0
     ((256, 3), True)

@@ -19,7 +19,7 @@ Nothing here changes `jaxtouch.model` or its checkpoints; a vision checkpoint ha
 Example:
     >>> ens = VisionEnsemble(ModelConfig(grid_shape=(20, 20), width=32), points=64)
     >>> params = ens.init(jax.random.key(0), members=2)
-    >>> belief = ens.belief(params, Touches.empty(8), VisionPoints.empty(64))
+    >>> belief = jax.jit(ens.belief)(params, Touches.empty(8), VisionPoints.empty(64))
     >>> belief.mean.shape
     (400, 3)
 """

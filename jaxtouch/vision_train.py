@@ -12,10 +12,20 @@ Checkpoint (`checkpoints/<object>/vision/`): config.json with kind "vision_estim
 the member ModelConfig, the point capacity, the camera and the train config; params/;
 metrics.csv with the validation error on all vertices and on the occluded vertices.
 
-Example:
-    >>> vd = vision.render_dataset(ds, CameraConfig())                       # doctest: +SKIP
-    >>> est = train_vision(ds, vd, ModelConfig(grid_shape=(20, 20)), TrainConfig(), 256, "out/vision")
-    >>> belief = est.ensemble.belief(est.params, touches, points)
+Example (the shipped checkpoint on a shipped render, without touches):
+    >>> from jaxtouch import data, vision
+    >>> from jaxtouch.types import Touches
+    >>> ds = data.load("cloth")
+    >>> vd = vision.load_vision(vision.vision_path("cloth"), ds)    # checked: rendered from ds
+    >>> est = load("cloth")
+    >>> points = est.observe(jax.random.key(0), vd.ranges[0])       # one noisy depth frame
+    >>> belief = jax.jit(est.ensemble.belief)(est.params, Touches.empty(8), points)
+    >>> belief.mean.shape, belief.variance.shape
+    ((400, 3), (400,))
+
+Training one with the shipped checkpoint's settings (about an hour on a CPU, so not run here):
+    >>> est = train_vision(ds, vd, ModelConfig(grid_shape=(20, 20)), TrainConfig(), "out/vision",
+    ...                    points=64)                                           # doctest: +SKIP
 """
 
 from __future__ import annotations

@@ -30,8 +30,17 @@ read from the GP's own solver rather than `GaussianProcess.condition`, because
 uses (N = 400 for cloth, per configuration, per rollout step).
 
 Example:
-    >>> params = fit_gp(jaxtouch.data.load("cloth"), jax.random.PRNGKey(0))   # doctest: +SKIP
-    >>> mean, variance = jax.jit(gp_posterior, static_argnums=1)(params, spec, touches)
+    >>> import jaxtouch
+    >>> from jaxtouch.robot import touch_set
+    >>> dataset = jaxtouch.data.load("cloth")
+    >>> config = GPFitConfig(kernels=("matern52",), n_sets=16, steps=20)   # the default fits both KERNELS
+    >>> params = fit_gp(dataset, jax.random.PRNGKey(0), config)
+    >>> params.kernel, params.lengthscale.shape
+    ('matern52', (3,))
+    >>> touches = touch_set(dataset.spec, [0, 19, 210], [[0, 0, .1], [.7, 0, .1], [.4, .4, .2]]).padded()
+    >>> mean, variance = jax.jit(gp_posterior, static_argnums=1)(params, dataset.spec, touches)
+    >>> mean.shape, variance.shape
+    ((400, 3), (400,))
 """
 
 from __future__ import annotations

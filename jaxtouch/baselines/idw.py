@@ -8,9 +8,16 @@ apart on the grid). The power p in w = d^-p is the only parameter, chosen by gri
 on the train split (`fit_idw_power`).
 
 Example:
-    >>> spec = get_object("cloth")                                          # doctest: +SKIP
-    >>> power = fit_idw_power(jaxtouch.data.load("cloth"))
-    >>> vertices = jax.jit(idw_reconstruct, static_argnums=0)(spec, touches, power)
+    >>> import jaxtouch
+    >>> from jaxtouch.robot import touch_set
+    >>> dataset = jaxtouch.data.load("cloth")
+    >>> power = fit_idw_power(dataset, IDWFitConfig(n_sets=64))      # default: 512 touch sets
+    >>> power in IDWFitConfig().powers
+    True
+    >>> touches = touch_set(dataset.spec, [0, 19, 210], [[0, 0, .1], [.7, 0, .1], [.4, .4, .2]]).padded()
+    >>> vertices = jax.jit(idw_reconstruct, static_argnums=0)(dataset.spec, touches, power)
+    >>> vertices.shape
+    (400, 3)
 """
 
 from __future__ import annotations

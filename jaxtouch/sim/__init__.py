@@ -1,10 +1,10 @@
 """Simulation of settled rope, cloth and soft-body configurations (C MuJoCo and MJX-warp).
 
 Example:
-    >>> from jaxtouch.sim import simulate           # doctest: +SKIP
-    >>> ds = simulate("rope", n=8, seed=0, backend="c")
+    >>> from jaxtouch.sim import simulate
+    >>> ds = simulate("rope", n=2, seed=0, backend="c")
     >>> ds.positions.shape
-    (8, 40, 3)
+    (2, 40, 3)
 """
 
 from jaxtouch.sim.config import OBSTACLE_NAMES, SIM_CONFIGS, SimConfig, get_sim_config

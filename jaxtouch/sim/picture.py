@@ -6,7 +6,10 @@ on top of other layers stand out; each panel's title gives its index, severity a
 Drawn with matplotlib's object API (Figure + Agg canvas): no pyplot global state.
 
 Example:
-    >>> save_dataset_picture(jaxtouch.data.load("cloth"), "cloth.png", n=12)   # doctest: +SKIP
+    >>> import tempfile
+    >>> import jaxtouch
+    >>> save_dataset_picture(jaxtouch.data.load("cloth"), Path(tempfile.mkdtemp()) / "cloth.png", n=12).name
+    'cloth.png'
 """
 
 from __future__ import annotations
