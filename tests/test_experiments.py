@@ -298,3 +298,17 @@ def test_summary_names_failed_checks(tmp_path):
     text = report.write_report(tmp_path).read_text()
     row = next(line for line in text.splitlines() if line.startswith("| Vision available"))
     assert "does not hold" in row and "fails: oracle placement" in row and "\\|oracle gain\\|" in row
+
+
+def test_resumed_rollouts_counts_the_saved_chunks_a_rerun_reuses(tmp_path):
+    """A rerun's progress bar starts at the rollouts already saved (last chunk shorter),
+    so its rate and time left count only the new work."""
+    from jaxtouch.experiments.active import resumed_rollouts
+
+    assert resumed_rollouts(None, 10, 4) == 0
+    assert resumed_rollouts(tmp_path, 10, 4) == 0
+    for start in (0, 8):                                  # chunks of 4, 4 and 2 rollouts
+        (tmp_path / f"chunk{start:06d}.npz").write_bytes(b"")
+    assert resumed_rollouts(tmp_path, 10, 4) == 6
+    (tmp_path / "chunk000004.npz").write_bytes(b"")
+    assert resumed_rollouts(tmp_path, 10, 4) == 10

@@ -114,6 +114,15 @@ def _rollouts(params, policy, vertices, keys, *, ensemble, spec, budget):
     return jax.vmap(one)(vertices, keys)
 
 
+def resumed_rollouts(cache_dir, total: int, chunk: int) -> int:
+    """How many of `total` rollouts (in chunks of `chunk`) a rerun finds saved under `cache_dir`,
+    so its progress bar starts there and its rate and time left count only new work."""
+    if cache_dir is None:
+        return 0
+    return sum(min(chunk, total - start) for start in range(0, total, chunk)
+               if (Path(cache_dir) / f"chunk{start:06d}.npz").is_file())
+
+
 def run_policy(name: str, policy, estimator, vertices: np.ndarray, keys, budget: int,
                chunk: int, cache_dir=None,
                deadline: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -145,7 +154,8 @@ def run_policy(name: str, policy, estimator, vertices: np.ndarray, keys, budget:
     chunk = max(1, min(chunk, total))
     errors, chosen = [], []
     vertices = jnp.asarray(vertices)
-    with tqdm(total=total, desc=f"{spec.name} {name}", unit="rollout", dynamic_ncols=True) as bar:
+    with tqdm(total=total, initial=resumed_rollouts(cache_dir, total, chunk), desc=f"{spec.name} {name}",
+              unit="rollout", dynamic_ncols=True) as bar:
         for start in range(0, total, chunk):
             keep = min(chunk, total - start)
             cached = None if cache_dir is None else Path(cache_dir) / f"chunk{start:06d}.npz"
@@ -160,9 +170,9 @@ def run_policy(name: str, policy, estimator, vertices: np.ndarray, keys, budget:
                 e, v = np.asarray(e)[:keep], np.asarray(v)[:keep]
                 if cached is not None:
                     save_raw(cached, {"errors": e, "vertex_ids": v})
+                bar.update(keep)
             errors.append(e)
             chosen.append(v)
-            bar.update(keep)
     errors = np.concatenate(errors).reshape(seeds, b, budget)
     chosen = np.concatenate(chosen).reshape(seeds, b, budget)
     return errors, chosen

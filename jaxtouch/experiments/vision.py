@@ -47,7 +47,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch import acquisition, policies, rollout
 from jaxtouch.errors import JaxtouchError
-from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_per_step, save_raw
+from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_per_step, resumed_rollouts, save_raw
 from jaxtouch.experiments.assets import TimeLimitReached
 from jaxtouch.experiments.configs import stable_id
 from jaxtouch.experiments.results import stat
@@ -240,7 +240,8 @@ def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, 
     fn = jax.jit(functools.partial(_rollouts, name=name, **fn_kwargs))
     chunk = max(1, min(chunk, total))
     outs = []
-    with tqdm(total=total, desc=f"vision {name}", unit="rollout", dynamic_ncols=True) as bar:
+    with tqdm(total=total, initial=resumed_rollouts(cache_dir, total, chunk), desc=f"vision {name}",
+              unit="rollout", dynamic_ncols=True) as bar:
         for start in range(0, total, chunk):
             keep = min(chunk, total - start)
             cached = None if cache_dir is None else Path(cache_dir) / f"chunk{start:06d}.npz"
@@ -256,7 +257,7 @@ def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, 
                 outs.append([np.asarray(x)[:keep] for x in jax.device_get(out)])
                 if cached is not None:
                     save_raw(cached, dict(zip(_OUTPUTS, outs[-1])))
-            bar.update(keep)
+                bar.update(keep)
     stacked = [np.concatenate([o[i] for o in outs]) for i in range(4)]
     return [x.reshape((seeds, b) + x.shape[1:]) for x in stacked]
 
