@@ -180,6 +180,13 @@ def machine() -> str:
             f"{os.cpu_count()} CPU cores, jax {jax.__version__}")
 
 
+def _out_of_memory(error: BaseException) -> bool:
+    """Whether `error` is XLA failing to allocate device (or host) memory."""
+    import jax
+
+    return isinstance(error, jax.errors.JaxRuntimeError) and "RESOURCE_EXHAUSTED" in str(error)
+
+
 def write(ctx: Context) -> Path:
     from jaxtouch.experiments.report import write_report
 
@@ -244,6 +251,15 @@ def reproduce(config: ReproduceConfig, out_dir: str | os.PathLike, *, only: Sequ
                 failed.append(f"{part.name} ({e})")
                 ctx.log(f"({i}/{len(chosen)}) {part.name}: FAILED: {e}")
                 continue
+            except Exception as e:
+                if not _out_of_memory(e):
+                    raise
+                # Stops the run (the next parts would run out too): one line, finished chunks kept.
+                raise JaxtouchError(
+                    f"{part.name}: the device ran out of memory ({str(e).splitlines()[0][:100]}); the "
+                    f"'{config.name}' preset's batches need more than this machine has: run it on a larger "
+                    f"GPU (the paper preset is sized for 80 GB) or use --preset quick; finished chunks are "
+                    f"kept, so the same command continues") from None
             if part.name == "report":
                 report = result
             ctx.log(f"({i}/{len(chosen)}) {part.name}: finished in {time.perf_counter() - t0:.1f}s")

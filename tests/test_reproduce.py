@@ -113,3 +113,28 @@ def test_a_part_with_missing_input_fails_alone(tmp_path, monkeypatch):
     assert "Soft body: +71 to +80% vs GPIS | not measured" in text
     # No figures part ran, so the report links no picture that is not there.
     assert "](figures/" not in text and "Not drawn in this directory" in text
+
+
+def test_device_out_of_memory_stops_with_one_line(tmp_path, monkeypatch, capsys):
+    """XLA failing to allocate (the paper preset's batches on a small machine) ends the run
+    with one clear line and exit 2, naming the part; any other error is not swallowed."""
+    import jax
+
+    from jaxtouch.experiments.assets import Assets
+
+    def oom(self, obj):
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 30719454136 bytes.\nmore")
+
+    monkeypatch.setattr(Assets, "dataset", oom)
+    assert main(["reproduce", "--preset", "quick", "--out", str(tmp_path), "--only", "softbody,report"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("jaxtouch: error: softbody: the device ran out of memory")
+    assert "Out of memory allocating 30719454136 bytes" in err and "--preset quick" in err
+    assert not (tmp_path / "softbody.json").exists()
+
+    def other(self, obj):
+        raise jax.errors.JaxRuntimeError("INTERNAL: something else")
+
+    monkeypatch.setattr(Assets, "dataset", other)
+    with pytest.raises(jax.errors.JaxRuntimeError, match="INTERNAL"):
+        reproduce(get_preset("quick"), tmp_path, only=["softbody"], log=lambda _: None)
