@@ -258,8 +258,7 @@ def reproduce(config: ReproduceConfig, out_dir: str | os.PathLike, *, only: Sequ
                 raise JaxtouchError(
                     f"{part.name}: the device ran out of memory ({str(e).splitlines()[0][:100]}); the "
                     f"'{config.name}' preset's batches need more than this machine has: run it on a larger "
-                    f"GPU (the paper preset is sized for 80 GB) or use --preset quick; finished chunks are "
-                    f"kept, so the same command continues") from None
+                    f"GPU or use --preset quick; finished chunks are kept, so the same command continues") from None
             if part.name == "report":
                 report = result
             ctx.log(f"({i}/{len(chosen)}) {part.name}: finished in {time.perf_counter() - t0:.1f}s")
