@@ -88,7 +88,7 @@ def _experiment(name: str, fn: Callable, raw: bool = False) -> Part:
         t0 = time.perf_counter()
         out = fn(ctx.assets)
         payload, rows = out[0], out[1]
-        payload = {**payload, "seconds": round(time.perf_counter() - t0, 2)}
+        payload = {**payload, "seconds": round(time.perf_counter() - t0, 2), "machine": machine()}
         if raw:
             from jaxtouch.experiments.active import save_raw
 

@@ -201,6 +201,7 @@ class Assets:
             spec, est.ensemble.belief, est.params, self.dataset(obj).train.positions, acquisition.AcquisitionConfig(),
             train_config, jax.random.key(cfg.training_seed), log=lambda line: self.log(f"  {obj} acquisition {line}"))
         meta = {"object": obj, "estimator": str(est.path), "train_config": dataclasses.asdict(train_config),
+                "device": jax.devices()[0].device_kind, "wall_time_s": round(time.perf_counter() - t0, 2),
                 "history": {k: [float(x) for x in v] for k, v in history.items()}}
         acquisition.save(self._acquisition_dir(obj), params, acquisition.AcquisitionConfig(), meta)
         self.log(f"trained the {obj} acquisition in {time.perf_counter() - t0:.1f}s")

@@ -97,7 +97,7 @@ def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
         if doc is None:
             continue
         secs = doc.get("seconds")
-        rows.append([name, doc.get("preset", "?"), "—" if secs is None else f"{secs:.0f}"])
+        rows.append([name, doc.get("preset", "?"), doc.get("machine", "?"), "—" if secs is None else f"{secs:.0f}"])
     return rows
 
 
@@ -111,11 +111,12 @@ def training_times(results_dir: str | os.PathLike) -> list[list[str]]:
             doc = json.loads(config.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        wall = (doc.get("metadata") or {}).get("wall_time_s")
+        wall = (doc.get("metadata") or {}).get("wall_time_s", doc.get("wall_time_s"))
         if wall is None and isinstance((doc.get("history") or {}).get("seconds"), list):
             wall = sum(doc["history"]["seconds"])
         if wall is not None:
-            rows.append([f"train {config.parent.parent.name}/{config.parent.name}", "", f"{float(wall):.0f}"])
+            device = (doc.get("metadata") or {}).get("device") or doc.get("device") or "?"
+            rows.append([f"train {config.parent.parent.name}/{config.parent.name}", "", device, f"{float(wall):.0f}"])
     return rows
 
 
@@ -227,7 +228,7 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
         errs = "; ".join(f"config {i}: random {r * 1000:.1f} mm, learned {l * 1000:.1f} mm" for i, r, l in zip(
             qd["test_ids"], qd["policies"]["random"]["final_error"], qd["policies"]["learned"]["final_error"]))
         out += [f"Figure (a) errors after {qd['touches']} touches: {errs}.", ""]
-    out += ["## Run time", "", tables.markdown_table(["result", "preset", "seconds"],
+    out += ["## Run time", "", tables.markdown_table(["result", "preset", "machine", "seconds"],
                                                    run_info.get("training_rows", []) + _seconds(results)), ""]
     if run_info.get("wall_s") is not None:
         out += [f"This invocation's wall time: {run_info['wall_s']:.0f} s.", ""]

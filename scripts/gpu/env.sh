@@ -7,6 +7,9 @@ set -uo pipefail
 export W=${W:-/tmp/jt}                  # survives between calls while the machine stays warm
 export PYTHONPATH=/tmp/site:.:${PYTHONPATH:-}
 export XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONUNBUFFERED=1
+# JAX's persistent compilation cache beside the run: a follow-up call on the warm machine
+# reuses the previous call's compiled programs instead of compiling them again.
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$W/jaxcache}
 # Warp's kernel cache in a known place, so a run can pack it ($OUT/warpcache.tgz) and a fresh
 # machine can start from it (carried as .wcache/warpcache.tgz) instead of compiling for minutes.
 export WARP_CACHE_PATH=/tmp/warpcache
