@@ -14,6 +14,8 @@
 # (A CPU smoke test: PRESET=tiny GUARD_S=60 W=/tmp/jtw OUT=/tmp/outp bash experiments/gpu_paper.sh)
 # RESUME=1 (a follow-up call on the machine the run is on, carrying a MuJoCo part in place of
 # .paper) exits 7 at once, starting nothing, where the machine went cold: carry .paper then.
+# STEPS="..." runs experiments/split_rollouts.py with those steps instead of reproduce (a run split
+# across machines: e.g. the exact oracles here, the cheap policies on a CPU).
 # (Any .gpu3 part carried too is staged by env.sh: see there.)
 MJX_OPTIONAL=1 source scripts/gpu/env.sh
 R="$W/results"
@@ -27,9 +29,18 @@ fi
 mkdir -p "$R"
 only=()
 [[ -n ${1:-} ]] && only=(--only "$1")
-stamp "reproduce --preset ${PRESET:-paper} ${only[*]}"
-timeout "${GUARD_S:-540}" python3 -m jaxtouch reproduce --preset "${PRESET:-paper}" --out "$R" --time-limit "${LIMIT:-7}" "${only[@]}" \
-  > "$OUT/paper.log" 2>&1
+if [[ -n ${STEPS:-} ]]; then
+  # A piece of a run split across machines (experiments/split_rollouts.py), e.g.
+  # STEPS="train:acquisition-cloth active:cloth:oracle vision:oracle"
+  stamp "split_rollouts --preset ${PRESET:-paper} $STEPS"
+  # shellcheck disable=SC2086
+  timeout "${GUARD_S:-540}" python3 experiments/split_rollouts.py --preset "${PRESET:-paper}" --out "$R" \
+    --time-limit "${LIMIT:-7}" $STEPS > "$OUT/paper.log" 2>&1
+else
+  stamp "reproduce --preset ${PRESET:-paper} ${only[*]}"
+  timeout "${GUARD_S:-540}" python3 -m jaxtouch reproduce --preset "${PRESET:-paper}" --out "$R" --time-limit "${LIMIT:-7}" "${only[@]}" \
+    > "$OUT/paper.log" 2>&1
+fi
 rc=$?
 stamp "rc=$rc"
 ( cd "$R" && find . -type f -size -2M ! -path "./.partial/*" ! -path "*/params/*" | tar -czf "$OUT/paper_small.tgz" -T - )

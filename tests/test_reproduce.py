@@ -62,6 +62,39 @@ def test_rerun_skips_finished_parts(tiny_run):
     assert (out / "table1.json").read_text() == before
 
 
+@pytest.mark.slow
+def test_a_split_run_assembles_the_same_result(tiny_run, tmp_path):
+    """experiments/split_rollouts.py rolls out some policies into the chunk caches (the oracle on
+    one machine); the plain part then assembles the result from them (the cheap policies on
+    another): the same numbers as the run in one piece, the cached rollouts not recomputed."""
+    import importlib.util
+    import shutil
+    from pathlib import Path
+
+    out, _, _ = tiny_run
+    shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
+    spec = importlib.util.spec_from_file_location(
+        "split_rollouts", Path(__file__).parents[1] / "experiments" / "split_rollouts.py")
+    split = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(split)
+    assert split.main(["--preset", "tiny", "--out", str(tmp_path), "active:rope:oracle+learned"]) == 0
+    assert {p.name.split("-")[2] for p in (tmp_path / ".partial").iterdir()} == {"oracle", "learned"}
+    assert split.main(["--preset", "tiny", "--out", str(tmp_path), "active:rope:nonsense"]) == 2
+    lines: list[str] = []
+    reproduce(get_preset("tiny"), tmp_path, only=["active_rope"], log=lines.append)
+    assert any("oracle done in 0.0s" in line for line in lines)
+
+    def measured(doc):                                   # the payload less wall times and host
+        if isinstance(doc, dict):
+            return {k: measured(v) for k, v in doc.items() if k not in ("seconds", "machine", "path")}
+        return [measured(v) for v in doc] if isinstance(doc, list) else doc
+
+    def read(d):
+        return measured(json.loads((d / "active_rope.json").read_text()))
+
+    assert read(tmp_path) == read(out)
+
+
 def test_select_parts_by_name_and_group():
     parts = build_parts(get_preset("paper"))
     assert [p.name for p in select(parts, ["table1", "report"])] == ["table1", "report"]

@@ -36,6 +36,7 @@ import numpy as np
 from jaxtouch import policies, rollout
 from jaxtouch.experiments.assets import TimeLimitReached
 from jaxtouch.experiments.configs import candidate_batch, severity_thirds, stable_id
+from jaxtouch.errors import UnknownNameError
 from jaxtouch.experiments.results import mean_std, stat
 from jaxtouch.fileio import atomic_path
 from jaxtouch.objects import ObjectSpec
@@ -123,6 +124,22 @@ def resumed_rollouts(cache_dir, total: int, chunk: int) -> int:
                if (Path(cache_dir) / f"chunk{start:06d}.npz").is_file())
 
 
+def chunk_provenance(cache_dir) -> dict[str, Any]:
+    """Where and how long the cached rollout chunks under `cache_dir` were computed: a run split
+    across machines assembles results from chunks made elsewhere, and its result says so.
+
+    Returns {"machines": sorted machine names ('not recorded' for chunks saved without one),
+    "seconds": summed compute seconds of the chunks that recorded it (None if none did)}.
+    """
+    machines, seconds = set(), None
+    for f in sorted(Path(cache_dir).glob("chunk*.npz")) if cache_dir is not None else []:
+        with np.load(f) as z:
+            machines.add(str(z["machine"]) if "machine" in z.files else "not recorded")
+            if "seconds" in z.files:
+                seconds = (seconds or 0.0) + float(z["seconds"])
+    return {"machines": sorted(machines), "seconds": None if seconds is None else round(seconds, 2)}
+
+
 def run_policy(name: str, policy, estimator, vertices: np.ndarray, keys, budget: int,
                chunk: int, cache_dir=None,
                deadline: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -166,10 +183,12 @@ def run_policy(name: str, policy, estimator, vertices: np.ndarray, keys, budget:
                 if deadline is not None and time.time() > deadline:
                     raise TimeLimitReached(f"{spec.name} {name}: stopped after {start}/{total} rollouts")
                 idx = np.arange(start, start + chunk) % total          # the last chunk wraps; extras dropped
+                t0 = time.perf_counter()
                 e, v = fn(estimator.params, policy, vertices[config_index[idx]], flat_keys[idx])
                 e, v = np.asarray(e)[:keep], np.asarray(v)[:keep]
                 if cached is not None:
-                    save_raw(cached, {"errors": e, "vertex_ids": v})
+                    save_raw(cached, {"errors": e, "vertex_ids": v, "machine": np.asarray(rollout_machine()),
+                                      "seconds": np.asarray(time.perf_counter() - t0)})
                 bar.update(keep)
             errors.append(e)
             chosen.append(v)
@@ -193,8 +212,15 @@ def paired_reduction(errors: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return 100.0 * (ref - errors.mean(axis=1)) / ref
 
 
-def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray]]:
+def run_active(assets, obj: str, rollouts_only: tuple[str, ...] | None = None
+               ) -> tuple[dict, list[dict], dict[str, np.ndarray]] | None:
     """Active sensing on `obj`: every policy of the preset, paired with random.
+
+    Args:
+      rollouts_only: if given, roll out only these policies into the run's `.partial/`
+        chunk caches and return None (no result): a run split across machines (the oracle
+        on a GPU, the cheap policies on a CPU) then assembles from the caches with a plain
+        `run_active`, which recomputes nothing that is cached.
 
     Returns:
       (payload, csv rows, raw arrays): the raw arrays (per-configuration errors at each
@@ -216,6 +242,11 @@ def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray
     policies_out: dict[str, Any] = {}
     errors_by_policy: dict[str, np.ndarray] = {}
     names = ["random"] + [p for p in cfg.policies if p != "random"]
+    if rollouts_only is not None:
+        unknown = sorted(set(rollouts_only) - set(names))
+        if unknown:
+            raise UnknownNameError(f"active/{obj}: policies {unknown} are not in the preset's {', '.join(names)}")
+        names = [n for n in names if n in rollouts_only]
     for name in names:
         n_configs, seeds = cfg.policy_size(name)
         n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
@@ -236,11 +267,14 @@ def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray
         curve_mean, curve_std = mean_std(errors.mean(axis=1))
         policies_out[name] = {
             "n_configs": int(n_configs), "seeds": int(seeds), "seconds": round(seconds, 2),
+            "rollouts": chunk_provenance(cache),
             "error": [stat(errors.mean(axis=1)[:, k - 1]) for k in budgets],
             "curve": {"mean": curve_mean.tolist(), "std": curve_std.tolist()},
         }
         assets.log(f"active/{obj}: {name} done in {seconds:.1f}s "
                    f"({seconds / max(1, n_configs * seeds):.2f}s per rollout)")
+    if rollouts_only is not None:
+        return None
 
     reduction: dict[str, list] = {}
     reduction_curve: dict[str, dict] = {}
@@ -263,6 +297,12 @@ def run_active(assets, obj: str) -> tuple[dict, list[dict], dict[str, np.ndarray
         "models": assets.provenance(obj),
     }
     return payload, rows, raw
+
+
+def rollout_machine() -> str:
+    from jaxtouch.reproduce import machine
+
+    return machine()
 
 
 def save_raw(path, raw: dict[str, np.ndarray]) -> None:

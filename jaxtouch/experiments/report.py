@@ -98,6 +98,14 @@ def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
             continue
         secs = doc.get("seconds")
         rows.append([name, doc.get("preset", "?"), doc.get("machine", "?"), "—" if secs is None else f"{secs:.0f}"])
+        # Rollouts cached in chunks may have run elsewhere (a run split across machines):
+        # one row per policy with where its chunks were computed and their compute time.
+        for policy, entry in (doc.get("policies") or {}).items():
+            made = entry.get("rollouts") if isinstance(entry, dict) else None
+            if made and made.get("machines"):
+                secs = made.get("seconds")
+                rows.append([f"{name}: {policy} rollouts", doc.get("preset", "?"), "; ".join(made["machines"]),
+                             "—" if secs is None else f"{secs:.0f}"])
     return rows
 
 

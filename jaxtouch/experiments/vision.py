@@ -47,7 +47,8 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from jaxtouch import acquisition, policies, rollout
 from jaxtouch.errors import JaxtouchError
-from jaxtouch.experiments.active import SampledOraclePolicy, oracle_candidates_per_step, resumed_rollouts, save_raw
+from jaxtouch.experiments.active import (SampledOraclePolicy, rollout_machine, chunk_provenance, oracle_candidates_per_step,
+                                        resumed_rollouts, save_raw)
 from jaxtouch.experiments.assets import TimeLimitReached
 from jaxtouch.experiments.configs import stable_id
 from jaxtouch.experiments.results import stat
@@ -253,10 +254,12 @@ def _evaluate(name, fn_kwargs, params, vertices, keys, occluded, ranges, chunk, 
                     raise TimeLimitReached(f"vision {name}: stopped after {start}/{total} rollouts")
                 idx = np.arange(start, start + chunk) % total       # the last chunk wraps; extras dropped
                 cfg_idx = index[idx]
+                t0 = time.perf_counter()
                 out = fn(*params, vertices[cfg_idx], flat_keys[idx], occluded[cfg_idx], ranges[cfg_idx])
                 outs.append([np.asarray(x)[:keep] for x in jax.device_get(out)])
                 if cached is not None:
-                    save_raw(cached, dict(zip(_OUTPUTS, outs[-1])))
+                    save_raw(cached, {**dict(zip(_OUTPUTS, outs[-1])), "machine": np.asarray(rollout_machine()),
+                                      "seconds": np.asarray(time.perf_counter() - t0)})
                 bar.update(keep)
     stacked = [np.concatenate([o[i] for o in outs]) for i in range(4)]
     return [x.reshape((seeds, b) + x.shape[1:]) for x in stacked]
@@ -273,8 +276,14 @@ def _stamp(*trees) -> str:
     return h.hexdigest()[:12]
 
 
-def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None = None):
-    """The vision experiment on `obj` (cloth): returns (payload, csv rows) for `write_result`."""
+def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None = None,
+               rollouts_only: tuple[str, ...] | None = None):
+    """The vision experiment on `obj` (cloth): returns (payload, csv rows) for `write_result`.
+
+    `rollouts_only` (as in `jaxtouch.experiments.active.run_active`): train or load the
+    vision+touch ensemble, roll out only these policies ('touch_only' included) into the
+    `.partial/` chunk caches and return None; `()` only trains the ensemble.
+    """
     cfg = config or VisionExperimentConfig()
     rc = assets.config
     dataset = assets.dataset(obj)
@@ -311,7 +320,13 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
 
     results: dict[str, dict[str, np.ndarray]] = {}
     meta: dict[str, dict[str, Any]] = {}
-    for name in ["random"] + [p for p in cfg.policies if p != "random"] + ["touch_only"]:
+    names = ["random"] + [p for p in cfg.policies if p != "random"] + ["touch_only"]
+    if rollouts_only is not None:
+        unknown = sorted(set(rollouts_only) - set(names))
+        if unknown:
+            raise JaxtouchError(f"vision/{obj}: policies {unknown} are not among {', '.join(names)}")
+        names = [n for n in names if n in rollouts_only]
+    for name in names:
         n_configs, seeds = rc.policy_size("oracle" if name == "oracle" else "random")
         n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
         policy_params, acq_config = None, None
@@ -332,10 +347,13 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
         seconds = time.perf_counter() - t0
         results[name] = {"occluded": occ[..., columns], "total": tot[..., columns], "vision_occluded": v_occ,
                          "vision_total": v_tot}
-        meta[name] = {"n_configs": int(n_configs), "seeds": int(seeds), "seconds": round(seconds, 2)}
+        meta[name] = {"n_configs": int(n_configs), "seeds": int(seeds), "seconds": round(seconds, 2),
+                      "rollouts": chunk_provenance(cache)}
         assets.log(f"vision/{obj}: {name} done in {seconds:.1f}s, occluded error at K={budget} "
                    f"{occ[..., -1].mean() * 1000:.2f} mm")
 
+    if rollouts_only is not None:
+        return None
     return _summarize(results, meta, budgets, cfg, vest, touch_est, ids, occluded_all, assets, obj)
 
 
