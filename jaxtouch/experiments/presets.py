@@ -149,16 +149,18 @@ def paper() -> ReproduceConfig:
     (the README lists the GPU sequence; each piece is resumable and skips finished work).
     Machine: one GPU (H100); wall time measured and stated in the README.
     Expected result: Table I / ablation / soft body over the whole test split x 3 seeds;
-    active sensing over the whole test split x 10 seeds for every deployable policy and x 5
-    seeds (the first 5 of those 10, so paired) for the exact oracle: the paper asks for "up to
-    10 seeds", and the oracle, an upper bound rather than a policy one deploys, is two thirds of
-    the run's GPU time at 10 (cloth 2,000 rollouts at 7.35/s, the vision oracle's at 2.3/s on
-    the H200), which would not fit one session's 30 minutes of device time.
+    active sensing over the whole test split x 10 seeds for every deployable policy and x 3
+    seeds (the first 3 of those 10, so paired; 600 rollouts per object) for the exact oracle.
+    The paper asks for "up to 10 seeds" (and 3 for estimation); the oracle is an upper bound
+    rather than a policy one deploys, and its rollouts are almost all of the run's GPU time
+    (on the H200: cloth 6.6 rollouts/s, soft body 13/s, the vision oracle 1.8/s), which the
+    lent machine's device time has to cover: at 10 seeds about 26 minutes, at 5 about 13, at
+    3 about 8 (the 2-core CPU is far slower: a cloth oracle rollout takes minutes there).
     """
     return ReproduceConfig(
         name="paper", data="shipped", train=True,
         estimation_seeds=3, estimation_configs=None,
-        active_seeds=10, active_configs=None, oracle_seeds=5, oracle_configs=None,
+        active_seeds=10, active_configs=None, oracle_seeds=3, oracle_configs=None,
         batch_size=64, oracle_batch_size=8,
     )
 
