@@ -8,7 +8,8 @@
 # $OUT/paper_small.tgz (reports, results, figures, checkpoint configs and logs: what to commit)
 # and the whole run split into $OUT/paper_run.tgz.aa, .ab, ... (15 MB each: a call brings back
 # files of at most 16 MiB). Put those parts under ./.paper/ here and carry [".paper"]: a fresh
-# machine continues from them. The reproduction stops cleanly before LIMIT minutes (default 7;
+# machine continues from them; without .paper it continues from the committed results/paper/
+# (the run in progress). The reproduction stops cleanly before LIMIT minutes (default 7;
 # a part in progress then keeps its finished chunks); GUARD_S (default 540) kills a part that
 # cannot stop by itself (a training run), so the packing always happens within the call.
 # (A CPU smoke test: PRESET=tiny GUARD_S=60 W=/tmp/jtw OUT=/tmp/outp bash experiments/gpu_paper.sh)
@@ -21,6 +22,9 @@ MJX_OPTIONAL=1 source scripts/gpu/env.sh
 R="$W/results"
 if [[ ! -d "$R" ]] && compgen -G ".paper/paper_run.tgz.*" >/dev/null; then
   mkdir -p "$R" && cat .paper/paper_run.tgz.* | tar -xzf - -C "$R" || exit 3
+elif [[ ! -d "$R" && -d results/paper/checkpoints ]]; then
+  # The committed run in progress (results/paper/: its models, chunk caches and results).
+  mkdir -p "$R" && cp -a results/paper/. "$R"/ || exit 3
 fi
 if [[ ${RESUME:-0} == 1 && ! -d "$R" ]]; then
   echo "RESUME=1 but no run on this machine ($R) and no .paper carried: carry [\".paper\", \".whl\"]" >&2
