@@ -312,3 +312,24 @@ def test_resumed_rollouts_counts_the_saved_chunks_a_rerun_reuses(tmp_path):
     assert resumed_rollouts(tmp_path, 10, 4) == 6
     (tmp_path / "chunk000004.npz").write_bytes(b"")
     assert resumed_rollouts(tmp_path, 10, 4) == 10
+
+
+def test_chunk_provenance_names_every_machine_and_sums_seconds(tmp_path):
+    """A result assembled from rollout chunks made on several machines lists them all, and
+    the report's run-time table gets a row per policy saying where its rollouts ran."""
+    from jaxtouch.experiments.active import chunk_provenance, save_raw
+    from jaxtouch.experiments.report import _seconds
+
+    errors = np.zeros((2, 3), np.float32)
+    save_raw(tmp_path / "chunk000000.npz", {"errors": errors, "machine": np.asarray("gpu host"),
+                                            "seconds": np.asarray(1.25)})
+    save_raw(tmp_path / "chunk000002.npz", {"errors": errors, "machine": np.asarray("cpu host"),
+                                            "seconds": np.asarray(2.5)})
+    save_raw(tmp_path / "chunk000004.npz", {"errors": errors})            # an older chunk: no record
+    made = chunk_provenance(tmp_path)
+    assert made == {"machines": ["cpu host", "gpu host", "not recorded"], "seconds": 3.75}
+    assert chunk_provenance(tmp_path / "missing") == {"machines": [], "seconds": None}
+    rows = _seconds({"active_cloth": {"preset": "paper", "machine": "cpu host", "seconds": 4.0,
+                                      "policies": {"oracle": {"rollouts": made}}}})
+    assert rows == [["active_cloth", "paper", "cpu host", "4"],
+                    ["active_cloth: oracle rollouts", "paper", "cpu host; gpu host; not recorded", "4"]]
