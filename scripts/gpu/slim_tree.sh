@@ -13,4 +13,5 @@ case ${1:-} in
        git reset -q -- checkpoints ;;
   *)   echo "usage: $0 on|off" >&2; exit 2 ;;
 esac
-git ls-files -z | xargs -0 du -cb | tail -1
+# The size a call would copy (files deleted but still in the index do not count, nor fail it).
+git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 || true
