@@ -26,8 +26,11 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +48,42 @@ def _checkpointer():
     import orbax.checkpoint as ocp
 
     return ocp.StandardCheckpointer()
+
+
+@contextlib.contextmanager
+def _quiet_restore():
+    """Keep a failed restore's aftermath off stderr: the CheckpointError says what failed.
+
+    On a corrupt tree orbax logs its parse failures through absl (before the error is raised),
+    and the reads still in flight when it gives up complete later, on threads, against its
+    closed event loop: each prints a "RuntimeError: Event loop is closed" traceback through
+    sys.unraisablehook. Both are silenced here (that exact RuntimeError only, from then on);
+    every other unraisable exception still reaches the previous hook.
+    """
+    absl = logging.getLogger("absl")
+    level = absl.level
+    absl.setLevel(logging.CRITICAL)
+    previous = sys.unraisablehook
+    if not getattr(previous, "_jaxtouch_filter", False):
+        sys.unraisablehook = _closed_loop_filter(previous)
+    try:
+        yield
+    finally:
+        absl.setLevel(level)
+    # Only after a successful restore (after a failure the stray callbacks may still come).
+    if getattr(sys.unraisablehook, "_jaxtouch_filter", False):
+        sys.unraisablehook = previous
+
+
+def _closed_loop_filter(previous):
+    def hook(unraisable):
+        exc = unraisable.exc_value
+        if isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed":
+            return
+        previous(unraisable)
+
+    hook._jaxtouch_filter = True
+    return hook
 
 
 def _write_tree(path: Path, tree) -> None:
@@ -132,13 +171,40 @@ def restore(path: str | os.PathLike, abstract_params, *, item: str = "params"):
         lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype) if not isinstance(x, jax.ShapeDtypeStruct) else x,
         abstract_params)
     try:
-        with _checkpointer() as ckptr:
+        with _quiet_restore(), _checkpointer() as ckptr:
+            _check_stored_shapes(path, item, ckptr, tree_dir, abstract)
             tree = ckptr.restore(tree_dir.resolve(), abstract)
+    except CheckpointError:
+        raise
     except Exception as e:  # orbax raises many types (ValueError, KeyError, tensorstore errors)
         reason = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
         raise CheckpointError(f"{path}: cannot restore {item}/ ({type(e).__name__}: {reason})") from None
     _check_structure(path, item, tree, abstract)
     return tree
+
+
+def _check_stored_shapes(path: Path, item: str, ckptr, tree_dir: Path, abstract) -> None:
+    """Compare the stored arrays' names and shapes (orbax metadata) with `abstract` before restoring.
+
+    A restore into other shapes fails inside orbax's asynchronous reads, and their callbacks
+    then print tracebacks ("Event loop is closed") after the error is raised; checking first
+    keeps the error to one line. Metadata that cannot be read, or names that do not line up
+    (another pytree representation), are left to the restore itself.
+    """
+    try:
+        meta = ckptr.metadata(tree_dir.resolve())
+        meta = getattr(meta, "item_metadata", meta)
+        stored = {jax.tree_util.keystr(k): tuple(v.shape)
+                  for k, v in jax.tree_util.tree_leaves_with_path(meta) if hasattr(v, "shape")}
+    except Exception:  # noqa: BLE001 (old or partial metadata: the restore reports it)
+        return
+    wanted = {jax.tree_util.keystr(k): tuple(v.shape) for k, v in jax.tree_util.tree_leaves_with_path(abstract)}
+    if set(stored) != set(wanted):
+        return
+    for key in sorted(wanted):
+        if stored[key] != wanted[key]:
+            raise CheckpointError(f"{path}: {item}/ holds an array of shape {stored[key]} at {key} "
+                                  f"where its config describes {wanted[key]}")
 
 
 def _check_structure(path: Path, item: str, tree, abstract) -> None:

@@ -164,6 +164,37 @@ def test_console_entry_point_exit_status(tmp_path, model):
     assert not (tmp_path / "m.ply").exists()
 
 
+@pytest.mark.parametrize("how, message", [("wider", r"params/ holds an array of shape"),
+                                          ("truncated", r"cannot restore params/ \(ValueError: DATA_LOSS")])
+def test_bad_checkpoint_fails_in_one_line_in_a_fresh_process(tmp_path, model, how, message):
+    """A config describing wider layers than its params, or truncated params: one stderr line.
+
+    (A failed restore used to leave orbax's absl log lines and its reads in flight behind, whose
+    callbacks printed "Event loop is closed" tracebacks around the error; capsys sees neither.)
+    """
+    if how == "wider":
+        ck = tmp_path / "wider"
+        shutil.copytree(model, ck)
+        cfg = json.loads((ck / "config.json").read_text())
+        cfg["model"]["width"] *= 2
+        (ck / "config.json").write_text(json.dumps(cfg))
+    else:  # every data file truncated, the tree's _METADATA kept: orbax starts the reads, then fails
+        ck = tmp_path / "truncated"
+        shutil.copytree(model, ck)
+        for f in (ck / "params").rglob("*"):
+            if f.is_file() and f.name != "_METADATA":
+                f.write_bytes(f.read_bytes()[: f.stat().st_size // 3])
+    touches = tmp_path / "t.csv"
+    touches.write_text("vertex,x,y,z\n3,0.1,0.0,0.2\n")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-m", "jaxtouch", "reconstruct", "--model", str(ck), "--touches", str(touches),
+                        "--out", str(tmp_path / "m.ply")], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("jaxtouch: error: ") and re.search(message, lines[0]), r.stderr
+    assert not (tmp_path / "m.ply").exists()
+
+
 def doc_blocks(lang):
     text = (Path(__file__).resolve().parent.parent / "docs" / "robot.md").read_text()
     return re.findall(rf"```{lang}\n(.*?)```", text, flags=re.S)
