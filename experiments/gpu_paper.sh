@@ -20,15 +20,21 @@
 # (Any .gpu3 part carried too is staged by env.sh: see there.)
 MJX_OPTIONAL=1 source scripts/gpu/env.sh
 R="$W/results"
+# Checked before the committed run is copied in: a cold machine must not pass for the warm one
+# (session 47: the guard ran after that copy, so a RESUME=1 call on a fresh machine went on from
+# results/paper instead of stopping).
+if [[ ${RESUME:-0} == 1 && ! -d "$R" ]] && ! compgen -G ".paper/paper_run.tgz.*" >/dev/null; then
+  echo "RESUME=1 but no run on this machine ($R) and no .paper carried: carry [\".paper\", \".whl\"]" >&2
+  exit 7
+fi
+# The vision oracle (a 28.6 GiB buffer per chunk) ran out of memory on an H100 under JAX's default
+# cap of 75 % of the card, after the earlier steps of the same call; alone under this cap it ran.
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-.95}
 if [[ ! -d "$R" ]] && compgen -G ".paper/paper_run.tgz.*" >/dev/null; then
   mkdir -p "$R" && cat .paper/paper_run.tgz.* | tar -xzf - -C "$R" || exit 3
 elif [[ ! -d "$R" && -d results/paper/checkpoints ]]; then
   # The committed run in progress (results/paper/: its models, chunk caches and results).
   mkdir -p "$R" && cp -a results/paper/. "$R"/ || exit 3
-fi
-if [[ ${RESUME:-0} == 1 && ! -d "$R" ]]; then
-  echo "RESUME=1 but no run on this machine ($R) and no .paper carried: carry [\".paper\", \".whl\"]" >&2
-  exit 7
 fi
 mkdir -p "$R"
 only=()
