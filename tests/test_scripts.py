@@ -26,12 +26,18 @@ def test_scripts_found():
     assert {"experiments/gpu_paper.sh", "scripts/gpu/env.sh", ".ci/run"} <= names
 
 
-def test_paper_resume_on_a_cold_machine_exits_7_and_starts_nothing(tmp_path):
+@pytest.mark.parametrize("committed_run", [False, True], ids=["bare", "with-committed-run"])
+def test_paper_resume_on_a_cold_machine_exits_7_and_starts_nothing(tmp_path, committed_run):
     # A copy of the two scripts only: no .whl or .gpu3 beside them, so env.sh installs nothing.
+    # with-committed-run: the tree carries a committed run (results/paper/checkpoints), which a
+    # cold machine must not take for the warm run (session 47: the guard came after its copy).
     tree = tmp_path / "tree"
     for rel in ("experiments/gpu_paper.sh", "scripts/gpu/env.sh"):
         (tree / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / rel, tree / rel)
+    if committed_run:
+        (tree / "results" / "paper" / "checkpoints").mkdir(parents=True)
+        (tree / "results" / "paper" / "table1.json").write_text("{}")
     env = {**os.environ, "RESUME": "1", "W": str(tmp_path / "w"), "OUT": str(tmp_path / "out")}
     r = subprocess.run(["bash", "experiments/gpu_paper.sh"], cwd=tree, env=env, capture_output=True, text=True,
                        timeout=60)
