@@ -63,3 +63,23 @@ def test_quick_report_numbers_are_rendered_from_its_result_files():
     # Its run-time table predates the machine column; every number and verdict above it is compared.
     committed = (ROOT / "quick_report" / "REPORT.md").read_text()
     assert _lines(_rendered(ROOT / "quick_report"), "## Run time") == _lines(committed, "## Run time")
+
+
+def test_gp_variants_fitted_row_is_table1s_and_the_variants_are_what_they_say():
+    # experiments/gp_variants.py scored the paper run's Table I touch sets again: its `gpis`
+    # (fitted) row must be the run's own table1, and each variant the stated change of the fit.
+    import json
+
+    import numpy as np
+
+    variants = json.loads((ROOT / "gp_variants" / "gp_variants.json").read_text())
+    table1 = json.loads((ROOT / "paper" / "table1.json").read_text())
+    for obj in ("cloth", "rope"):
+        ours, ref = variants["objects"][obj], table1["objects"][obj]
+        for method in ("estimator", "gpis", "idw"):
+            np.testing.assert_allclose([e["mean"] for e in ours["error"][method]],
+                                       [e["mean"] for e in ref["error"][method]], atol=1e-6)
+        hp = {n: np.asarray(h["lengthscale"]) for n, h in ours["hyperparameters"].items()}
+        np.testing.assert_allclose(hp["gpis_smooth3"], 3 * hp["gpis"], rtol=1e-6)
+        np.testing.assert_allclose(hp["gpis_rough3"], hp["gpis"] / 3, rtol=1e-6)
+        assert np.ptp(hp["gpis_shared"]) == 0 and np.allclose(hp["gpis_initial"], 0.3)
