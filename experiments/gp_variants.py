@@ -16,6 +16,7 @@ import dataclasses
 import functools
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -95,9 +96,7 @@ def main(argv=None) -> int:
                 err = summary["error"][n]
                 print(f"  {n:14s} E " + " / ".join(f"{1000 * e['mean']:.1f}" for e in err) + " mm; estimator "
                       + " / ".join(f"{r['mean']:+.1f}" for r in red) + " %", flush=True)
-        import pathlib
-
-        pathlib.Path(args.out).mkdir(parents=True, exist_ok=True)
+        Path(args.out).mkdir(parents=True, exist_ok=True)
         print(write_result(args.out, "gp_variants", payload, rows, preset=args.preset))
     except JaxtouchError as e:
         print(f"gp_variants: error: {e}", file=sys.stderr)
