@@ -71,6 +71,23 @@ class Assets:
         return display_path(data_lib.dataset_path(obj))
 
     @functools.lru_cache(maxsize=None)
+    def held_out(self, obj: str) -> tuple[Dataset | None, str]:
+        """(the object's held-out scene-family dataset, where it came from), or (None, why not).
+
+        Shipped data: `data/<object>_edge.npz` if the install has it. Synthetic data: a synthetic
+        set of another seed (no families: only the pipeline is exercised)."""
+        from jaxtouch.core.assets import dataset_file
+
+        if self.config.data == "synthetic":
+            n = max(2, self.config.synthetic_configs // 3)
+            return (data_lib.synthetic(obj, n, seed=self.config.seed + 1),
+                    f"synthetic({obj}, n={n}, seed={self.config.seed + 1})")
+        path = dataset_file(obj, "edge")
+        if not path.is_file():
+            return None, f"no held-out set {display_path(path)}"
+        return data_lib.load(path), display_path(path)
+
+    @functools.lru_cache(maxsize=None)
     def test_order(self, obj: str) -> np.ndarray:
         """Indices into the test split, every prefix balanced over the severity thirds."""
         return evaluation_order(self.dataset(obj).test.severity, seed=self.config.seed)

@@ -85,6 +85,11 @@ class ReproduceConfig:
     sensitivity: bool = True
     """Run the sensitivity table (`jaxtouch.experiments.sensitivity`: 3 vs 5 initial touches,
     sigma at 1 % and 2 % of each object's extent) on the active objects, at the active sizes."""
+    robustness: bool = True
+    """Run the scene-robustness experiment (`jaxtouch.experiments.robustness`: the held-out scene
+    family and the grid symmetries, at the estimation sizes) on every object with a held-out set."""
+    robustness_objects: tuple[str, ...] = ("cloth", "rope", "softbody")
+    """Objects of the scene-robustness experiment."""
     vision: bool = True
     """Run the vision-available experiment (`jaxtouch.experiments.vision`, needs the depth renders)."""
     qualitative_touches: int = 15
@@ -127,7 +132,7 @@ def tiny() -> ReproduceConfig:
         name="tiny", data="synthetic", synthetic_configs=30, train=True, train_steps=10, members=2,
         train_batch_size=4, model_width=16, acquisition_preset="tiny", baseline_fit_sets=8,
         gp_kernels=("rbf",), gp_fit_steps=10, gpis_candidate=(2.0, 1.0, 1.0),
-        oracle_sampled_candidates=8, vision=False, sensitivity=False,
+        oracle_sampled_candidates=8, vision=False, sensitivity=False, robustness_objects=("rope",),
         estimation_seeds=2, estimation_configs=6, active_seeds=2, active_configs=3,
         oracle_seeds=2, oracle_configs=3, batch_size=6, oracle_batch_size=3,
     )

@@ -18,7 +18,7 @@ from jaxtouch.experiments import tables, verdict
 from jaxtouch.experiments.results import maybe_read
 
 RESULT_NAMES = ("table1", "ablation", "softbody", "active_cloth", "active_rope", "active_softbody", "occlusion",
-                "sensitivity", "qualitative", "vision")
+                "sensitivity", "robustness", "qualitative", "vision")
 FIGURES = {
     "qualitative": ("figures/qualitative.png", "(a) The two most crumpled test cloths from 15 touches."),
     "active_budget": ("figures/active_budget.png", "(b) Error reduction over random vs touches, per policy."),
@@ -232,6 +232,12 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
             "each object's extent (the paper's regime: the object's own initial touches, sigma = 20 mm). The models "
             "are those of Table II; only the rollouts change.", "", sensitivity.table(results.get("sensitivity")), ""]
     out += _oracle_note(results.get("active_cloth") if results.get("sensitivity") else None)
+    from jaxtouch.experiments import robustness
+
+    out += ["## Scene robustness: a held-out scene family and the grid's symmetries (not in the paper)", "",
+            "The estimator against IDW on a scene family no training configuration came from, beside the "
+            "in-distribution test split, and its error when the grid is relabelled by each of its symmetries "
+            "(`jaxtouch.experiments.robustness`).", ""] + robustness.section(results.get("robustness"))
     out += ["## Vision available", ""]
     if results.get("vision") is None:
         out += ["Not run in this reproduction: `vision.json` is written by the vision experiment "

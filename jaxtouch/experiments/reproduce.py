@@ -9,6 +9,7 @@ The run is a list of named parts, run in order:
 | active_cloth, active_rope, active_softbody | active sensing, every policy | DIR/<name>.json, .csv, .npz |
 | occlusion | gains per severity third (from the active .npz) | DIR/occlusion.json, .csv |
 | sensitivity | Table II's policies with 3 / 5 initial touches and sigma at 1 / 2 % of the extent | DIR/sensitivity.json, .csv |
+| robustness | the held-out scene family and the grid symmetries, per object (not in the paper) | DIR/robustness.json, .csv |
 | qualitative | the figure (a) reconstructions | DIR/qualitative.json, .npz |
 | figures | the PNGs (reads results only) | DIR/figures/*.png |
 | report | REPORT.md (reads results only) | DIR/REPORT.md |
@@ -25,7 +26,7 @@ a 2-core CPU, writing results/quick, so not run here):
     >>> config = get_preset("quick")
     >>> [part.name for part in select(build_parts(config), ["experiment"])]  # doctest: +NORMALIZE_WHITESPACE
     ['table1', 'ablation', 'softbody', 'active_cloth', 'active_rope', 'active_softbody',
-     'occlusion', 'sensitivity', 'qualitative', 'vision']
+     'occlusion', 'sensitivity', 'robustness', 'qualitative', 'vision']
     >>> reproduce(config, "results/quick")        # doctest: +SKIP
 """
 
@@ -140,6 +141,10 @@ def build_parts(config: ReproduceConfig) -> list[Part]:
         from jaxtouch.experiments import sensitivity
 
         parts.append(_experiment("sensitivity", sensitivity.run_sensitivity))
+    if config.robustness:
+        from jaxtouch.experiments import robustness
+
+        parts.append(_experiment("robustness", robustness.run_robustness))
     if "learned" in config.policies:
         parts.append(_experiment("qualitative", lambda a: qualitative.run_qualitative(a, "cloth", 2), raw=True))
     if config.vision:

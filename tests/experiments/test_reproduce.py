@@ -15,11 +15,11 @@ from jaxtouch.experiments.reproduce import build_parts, reproduce, select
 
 SECTIONS = (
     "## Verdict rule", "## Summary", "## What a seed is", "## Table I", "## Ablation", "## Soft body",
-    "## Table II", "## Active sensing on rope and soft body", "## Occlusion", "## Vision available", "## Figures",
+    "## Table II", "## Active sensing on rope and soft body", "## Occlusion", "## Scene robustness", "## Vision available", "## Figures",
     "## Run time",
 )
 RESULTS = ("table1", "ablation", "softbody", "active_cloth", "active_rope", "active_softbody", "occlusion",
-           "qualitative")
+           "robustness", "qualitative")
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,9 @@
 # parts (tools/gpu_host/stage3.sh) carried as usual. Comes back, each file as soon as it exists:
 #   cloth_mjx.tgz (the cloth's pieces) rope.npz softbody.npz cloth_edge.npz rope_edge.npz softbody_edge.npz
 #   cloth_c64.npz logs.tgz. CLOTH_FROM=A continues the cloth from slot A on a later call.
+# C_OBJECTS (default "rope softbody") names the objects made on the host's C threads: C is
+# bit-deterministic, so a set made elsewhere (C_OBJECTS="" here, the rope and soft body on a CPU
+# machine with the same commands) is the same file; C64_WORKERS (default 4) sizes the cloth's C run.
 source tools/gpu_host/env.sh
 end=$((SECONDS + ${BUDGET_S:-560}))
 L=$W/regen; mkdir -p "$L"
@@ -23,11 +26,16 @@ sim() {  # name, seconds, args...: run one simulate, copy its file to $OUT when 
   [[ -f $W/$name.npz ]] && cp "$W/$name.npz" "$OUT/"
   pack
 }
+c_objects=" ${C_OBJECTS-rope softbody} "
+if [[ $c_objects == *" rope "* ]]; then
 ( sim rope $((end - SECONDS - 30)) --object rope --n 1000 --seed 0 --backend c --workers 3
   sim rope_edge $((end - SECONDS - 20)) --object rope --n 200 --seed 1 --backend c --workers 3 --family edge ) &
+fi
+if [[ $c_objects == *" softbody "* ]]; then
 ( sim softbody $((end - SECONDS - 30)) --object softbody --n 1000 --seed 0 --backend c --workers 7
   sim softbody_edge $((end - SECONDS - 20)) --object softbody --n 200 --seed 1 --backend c --workers 7 --family edge ) &
-( sim cloth_c64 $((end - SECONDS - 60)) --object cloth --n 1000 --seed 0 --backend c --workers 4 --slots 0:64 ) &
+fi
+( sim cloth_c64 $((end - SECONDS - 60)) --object cloth --n 1000 --seed 0 --backend c --workers "${C64_WORKERS:-4}" --slots 0:64 ) &
 # The cloth in pieces of CLOTH_PIECE slots (default 256), packed into cloth_mjx.tgz after each one, so a
 # call that ends early keeps every finished piece; `jaxtouch merge-datasets` joins them into the one-run set.
 piece=${CLOTH_PIECE:-256}
