@@ -26,19 +26,3 @@ if os.environ.get("JAXTOUCH_TEST_XLA_OPT") != "1":
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compilation"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
-
-
-def pytest_collection_modifyitems(config, items):
-    """Skip `needs_retrained` tests unless the run selects them (`-m needs_retrained`).
-
-    They state what the shipped models must do once retrained (symmetry-exact training,
-    issue 58) and fail on models that predate it, so CI runs them only when asked to.
-    """
-    import pytest
-
-    if "needs_retrained" in (config.getoption("markexpr", "") or ""):
-        return
-    skip = pytest.mark.skip(reason="needs models retrained with augment_symmetry; run with -m needs_retrained")
-    for item in items:
-        if "needs_retrained" in item.keywords:
-            item.add_marker(skip)

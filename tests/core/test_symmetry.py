@@ -158,24 +158,22 @@ def test_configs_without_the_field_load_as_unaugmented():
     old = dataclasses.asdict(acquisition.AcquisitionTrainConfig())
     del old["augment_symmetry"]
     assert acquisition.AcquisitionTrainConfig.from_dict(old).augment_symmetry is False
-    # The shipped checkpoints predate augmentation.
-    import jaxtouch
-
-    assert jaxtouch.load("rope").train_config.augment_symmetry is False
 
 
-@pytest.mark.needs_retrained
 @pytest.mark.parametrize("name", ["cloth", "rope", "softbody"])
 def test_shipped_estimator_error_is_the_same_under_every_grid_symmetry(name):
     """Must-show (issue 58): on the shipped test split relabelled by each grid symmetry, the
     shipped estimator's error stays within 10 % of the unrelabelled error (first 50 test
-    configurations, K = the object's lowest budget, the same physical touches). The models
-    shipped before retraining fail it on cloth (the mirrors read 2.8x) and soft body (1.56x)."""
+    configurations, K = the object's lowest budget, the same physical touches). Models trained
+    without symmetry augmentation fail it on cloth (the mirrors read 2.8x) and soft body (1.56x),
+    so a shipped model that predates augmentation is skipped, by name, until it is retrained."""
     import jaxtouch
     from jaxtouch import baselines
     from jaxtouch.experiments.symmetry import symmetry_report
 
     est = jaxtouch.load(name)
+    if not est.train_config.augment_symmetry:
+        pytest.skip(f"the shipped {name} estimator was trained without symmetry augmentation")
     x = data.load(name).test.positions[:50]
     report = symmetry_report(est, baselines.load_baselines(name).idw_power, x, jax.random.key(0),
                              budget=min(est.spec.budgets))
