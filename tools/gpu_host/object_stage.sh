@@ -28,11 +28,14 @@ pack() {  # pack OBJECT: everything of the object written so far -> $OUT/ckpt_<o
     tar -czf "$OUT/.logs.tgz" -C "$W" logs && mv "$OUT/.logs.tgz" "$OUT/logs.tgz"
   ) 9> "$W/pack.lock"
 }
+data_of() {  # the object's dataset: made on this machine ($W/data, e.g. by regenerate.sh) or the shipped one
+  if [[ -f $W/data/$1.npz ]]; then echo "$W/data/$1.npz"; else echo "jaxtouch/assets/data/$1.npz"; fi
+}
 train() {  # train OBJECT ARCH: one ensemble, packed as soon as it is written
   local o=$1 a=$2
-  stamp "train $o $a on data/$o.npz" >> "$log"
+  stamp "train $o $a on $(data_of "$o")" >> "$log"
   ( time timeout $((end - SECONDS - 20)) python3 -m jaxtouch train --object "$o" --arch "$a" --members 5 --steps 2500 \
-      --seed 0 --data "data/$o.npz" --out "$W/ckpt/$o/$a" --no-progress ${TRAIN_ARGS:-} ) > "$W/logs/train_${o}_$a.log" 2>&1
+      --seed 0 --data "$(data_of "$o")" --out "$W/ckpt/$o/$a" --no-progress ${TRAIN_ARGS:-} ) > "$W/logs/train_${o}_$a.log" 2>&1
   stamp "train $o $a rc=$?" >> "$log"
   pack "$o"
   touch "$W/done_${o}_$a"
@@ -43,7 +46,7 @@ policy() {  # policy OBJECT: the object's own acquisition, on its new cross-atte
   [[ -d $W/ckpt/$o/xattn ]] && (( end - SECONDS > 60 )) || { stamp "train-policy $o skipped" >> "$log"; return; }
   stamp "train-policy $o" >> "$log"
   ( time timeout $((end - SECONDS - 15)) python3 -m jaxtouch train-policy --object "$o" --estimator "$W/ckpt/$o/xattn" \
-      --data "data/$o.npz" --out "$W/ckpt/$o/acquisition" --snapshot "$W/ckpt/$o/acquisition_partial" --seed 0 \
+      --data "$(data_of "$o")" --out "$W/ckpt/$o/acquisition" --snapshot "$W/ckpt/$o/acquisition_partial" --seed 0 \
       ${!extra:-${ACQ_ARGS:-}} ) > "$W/logs/acq_$o.log" 2>&1
   stamp "train-policy $o rc=$?" >> "$log"
   [[ -d $W/ckpt/$o/acquisition ]] && rm -rf "$W/ckpt/$o/acquisition_partial"

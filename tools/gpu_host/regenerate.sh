@@ -46,6 +46,10 @@ for ((a = ${CLOTH_FROM:-0}; a < 1000; a += piece)); do
   rm -f "$OUT/cloth_$a.npz"; [[ -f $W/cloth_$a.npz ]] || break
   (cd "$W" && tar -czf "$OUT/cloth_mjx.tgz" cloth_[0-9]*.npz)
 done
+# All pieces in: the one-run cloth set in $W/data/cloth.npz, where object_stage.sh trains on it.
+if [[ -z $(for ((a = 0; a < 1000; a += piece)); do [[ -f $W/cloth_$a.npz ]] || echo missing; done) ]]; then
+  mkdir -p "$W/data" && python3 -m jaxtouch merge-datasets --out "$W/data/cloth.npz" "$W"/cloth_[0-9]*.npz >> "$L/merge.log" 2>&1
+fi
 sim cloth_edge $((end - SECONDS - 15)) --object cloth --n 200 --seed 1 --backend mjx --batch-worlds "${CLOTH_BATCH:-256}" --family edge
 wait
 pack

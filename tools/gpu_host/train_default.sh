@@ -3,12 +3,12 @@
 # seed 0) for cloth and soft body, method first, ablation second. Each finished checkpoint is
 # packed at once into $OUT/ckpt_<object>.tgz (every finished checkpoint of that object); an unfinished one resumes on the next call
 # (its state dir stays in $W while the machine is warm). Data: $W/data/<object>.npz if an
-# earlier stage made it on this machine, else data/<object>.npz of the working tree.
+# earlier stage made it on this machine, else the shipped jaxtouch/assets/data/<object>.npz.
 source tools/gpu_host/env.sh
 end=$((SECONDS + ${BUDGET_S:-520}))
 for job in ${JOBS:-cloth:xattn softbody:xattn cloth:deepsets softbody:deepsets}; do
   o=${job%%:*}; a=${job##*:}
-  d=data/$o.npz; [[ -f $W/data/$o.npz ]] && d=$W/data/$o.npz
+  d=jaxtouch/assets/data/$o.npz; [[ -f $W/data/$o.npz ]] && d=$W/data/$o.npz
   [[ -d $W/ckpt/$o/$a ]] && continue
   (( end - SECONDS > 60 )) || { stamp "no time for $o $a" >> "$OUT/train.log"; break; }
   stamp "train $o $a on $d" >> "$OUT/train.log"
