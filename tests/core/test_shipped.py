@@ -39,6 +39,38 @@ def test_shipped_dataset_is_full_size_with_the_paper_split(shipped):
     assert np.all(np.isfinite(dataset.positions))
 
 
+def _depth_inside(points: np.ndarray, kind: int, params: np.ndarray) -> float:
+    """How deep (m) the deepest point lies inside a sphere (kind 0) or axis-aligned box (kind 1)."""
+    q = points - params[:3]
+    if kind == 0:
+        return float(np.max(params[3] - np.linalg.norm(q, axis=1)))
+    d = np.abs(q) - params[3:]
+    inside = np.all(d < 0, axis=1)
+    return float(np.max(np.where(inside, -d.max(axis=1), -1.0)))
+
+
+@pytest.mark.parametrize("name", ["rope", "cloth", "softbody", "rope_edge", "cloth_edge", "softbody_edge"])
+def test_shipped_configurations_rest_on_their_obstacles_not_inside_them(name):
+    """No vertex centre more than 1 cm inside its sphere or box obstacle (capsules are not
+    checked: their axis is not recorded). Datasets made before the C backend resized the
+    obstacle's bounding volume with the geom (MuJoCo 3.17 files, which record no provenance) had
+    39 % of cloth configurations with a vertex more than 1 cm inside; they are skipped by name
+    until regenerated."""
+    from jaxtouch.core.assets import dataset_file
+
+    obj, _, kind = name.partition("_")
+    path = dataset_file(obj, kind)
+    if not path.is_file():
+        pytest.skip(f"no shipped {path.name}")
+    raw = np.load(path, allow_pickle=True)
+    if "provenance" not in raw:
+        pytest.skip(f"{path.name} was made before the obstacle bounding-volume fix (no provenance recorded)")
+    ds = data.load(path)
+    depths = [_depth_inside(x, int(t), p) for x, t, p in zip(ds.positions, ds.obstacle_type, ds.obstacle_params)
+              if t in (0, 1)]
+    assert depths and max(depths) <= 0.01, (len(depths), max(depths))
+
+
 @pytest.mark.parametrize("arch", ["xattn", "deepsets"])
 def test_shipped_estimator_was_trained_on_the_shipped_train_split_and_answers(shipped, arch):
     name, dataset = shipped
