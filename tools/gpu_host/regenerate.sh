@@ -6,7 +6,7 @@
 # Then each object's held-out scene family (edge, 200 configurations, all test). Needs the .gpu3
 # parts (tools/gpu_host/stage3.sh) carried as usual. Comes back, each file as soon as it exists:
 #   cloth_mjx.tgz (the cloth's pieces) rope.npz softbody.npz cloth_edge.npz rope_edge.npz softbody_edge.npz
-#   cloth_c64.npz logs.tgz. CLOTH_FROM=A continues the cloth from slot A on a later call.
+#   cloth_c64.npz logs.tgz. A later call on the same warm machine skips every file an earlier one made (CLOTH_FROM=A starts the cloth at slot A).
 # C_OBJECTS (default "rope softbody") names the objects made on the host's C threads: C is
 # bit-deterministic, so a set made elsewhere (C_OBJECTS="" here, the rope and soft body on a CPU
 # machine with the same commands) is the same file; C64_WORKERS (default 4) sizes the cloth's C run.
@@ -19,6 +19,7 @@ L=$W/regen; mkdir -p "$L"
 pack() { tar -czf "$OUT/logs.tgz" -C "$L" . 2>/dev/null; }
 sim() {  # name, seconds, args...: run one simulate, copy its file to $OUT when it lands
   local name=$1 secs=$2; shift 2
+  [[ -f $W/$name.npz ]] && { stamp "have $name" >> "$L/stages.txt"; return; }   # made by an earlier call here
   (( secs > 20 )) || { echo "skip $name: no time" >> "$L/$name.log"; return; }
   stamp "start $name" >> "$L/stages.txt"
   ( time timeout "$secs" python3 -m jaxtouch simulate "$@" --out "$W/$name.npz" ) > "$L/$name.log" 2>&1
