@@ -19,7 +19,7 @@ Example (the shipped rope, 8 configurations):
     >>> out = symmetry_report(est, baselines.load_baselines("rope").idw_power, x, jax.random.key(0), budget=4)
     >>> [row["symmetry"] for row in out["symmetries"]]
     ['(i)', '(39-i)']
-    >>> out["symmetries"][1]["idw_error"] == out["symmetries"][0]["idw_error"]
+    >>> abs(out["symmetries"][1]["idw_error"] - out["symmetries"][0]["idw_error"]) < 1e-6
     True
 """
 

@@ -69,6 +69,6 @@ def test_family_survives_save_load_select_and_old_files_have_none(setup, tmp_pat
     np.testing.assert_array_equal(back.family, train.family)
     np.testing.assert_array_equal(back.test.family, train.family[train.split == "test"])
     old = data.save_dataset(dataclasses.replace(train, family=None), tmp_path / "old.npz")
-    assert data.load(old).family is None and data.load("rope").family is None
+    assert data.load(old).family is None
     with pytest.raises(DatasetError, match="family has shape"):
         data.validate(dataclasses.replace(train, family=np.asarray(["drop"])))

@@ -99,15 +99,22 @@ def test_cli_simulates_a_held_out_family_as_an_all_test_set(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("name", ["rope", "softbody"])
-def test_drop_without_flip_is_the_world_the_shipped_data_was_made_from(name):
-    """The original randomizer survives as 'drop' with flip_prob 0: the shipped datasets' recorded
-    obstacles are those of attempt 0 of their slots (rope: 14 rejections in 1,000 slots, soft
-    body 5, so nearly every slot kept attempt 0)."""
+def test_the_shipped_data_records_the_worlds_the_sampler_draws(name):
+    """A shipped dataset's recorded families and obstacles are attempt 0 of its slots under the
+    object's config (rope: 1 rejection in 1,000 slots, soft body 4, so nearly every slot kept
+    attempt 0). A file made before scene families (it records none) was drawn by the original
+    randomizer, which survives as 'drop' with flip_prob 0."""
+    from jaxtouch.sim.families import FAMILY_NAMES
+
     ds = data.load(name)
-    cfg = get_sim_config(name).replace(families=(("drop", 1.0),), flip_prob=0.0)
+    cfg = get_sim_config(name)
+    if ds.family is None:
+        cfg = cfg.replace(families=(("drop", 1.0),), flip_prob=0.0)
     p = sample_worlds(cfg, build_scene(cfg).rest_positions, ds.seed, np.arange(100), np.zeros(100, int))
     got = np.concatenate([p.obstacle_pos, p.obstacle_size], 1)
     match = np.all(np.abs(got - ds.obstacle_params[:100]) < 1e-6, axis=1) & (p.obstacle_type == ds.obstacle_type[:100])
+    if ds.family is not None:
+        match &= np.array([FAMILY_NAMES[i] for i in np.asarray(p.family)]) == ds.family[:100]
     assert match.mean() >= 0.95
 
 
