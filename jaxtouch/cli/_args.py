@@ -66,11 +66,13 @@ def check_up_front(args) -> None:
 
 
 def require_positive(args, *names: str) -> None:
-    """Every `args.<name>` that is set (not None) is at least 1."""
+    """Every `args.<name>` that is set (not None) is an integer of at least 1 (the library's check)."""
+    from jaxtouch.core.checks import check_positive
+
     for name in names:
         value = getattr(args, name)
-        if value is not None and value < 1:
-            raise JaxtouchError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+        if value is not None:
+            check_positive(value, "--" + name.replace("_", "-"), integer=True, minimum=1, inclusive=True)
 
 
 def refuse_existing(out: Path, overwrite: bool) -> None:

@@ -108,6 +108,19 @@ def ood_comparison(estimator, idw_power: float, dataset: Dataset, held_out: Data
     return out
 
 
+def ood_rows(result: dict[str, Any]) -> list[tuple[int, tuple[float, ...]]]:
+    """(K, (in-dist estimator mm, IDW mm, vs IDW %, held-out estimator mm, IDW mm, vs IDW %)) per budget."""
+    rows = []
+    for k, budget in enumerate(result["budgets"]):
+        cells: tuple[float, ...] = ()
+        for name in SETS:
+            s = result["sets"][name]
+            cells += (1000 * s["error"]["estimator"][k]["mean"], 1000 * s["error"]["idw"][k]["mean"],
+                      s["reduction"]["estimator_vs_idw"][k]["mean"])
+        rows.append((budget, cells))
+    return rows
+
+
 def format_ood(result: dict[str, Any]) -> str:
     """A plain-text side-by-side table of `ood_comparison` (errors in mm, reductions in %)."""
     sets = result["sets"]
@@ -115,12 +128,6 @@ def format_ood(result: dict[str, Any]) -> str:
             f"held out {sets['held_out']['n_configs']} ({', '.join(sets['held_out']['families']) or 'families unknown'}), "
             f"{result['seeds']} seeds")
     lines = [head, f"{'K':>4} | {'in-dist est':>11} {'IDW':>7} {'vs IDW':>7} | {'held-out est':>12} {'IDW':>7} {'vs IDW':>7}"]
-    for k, b in enumerate(result["budgets"]):
-        cells = []
-        for name in SETS:
-            s = sets[name]
-            cells.append((1000 * s["error"]["estimator"][k]["mean"], 1000 * s["error"]["idw"][k]["mean"],
-                          s["reduction"]["estimator_vs_idw"][k]["mean"]))
-        (a, b_, c), (d, e, f) = cells
+    for b, (a, b_, c, d, e, f) in ood_rows(result):
         lines.append(f"{b:>4} | {a:11.1f} {b_:7.1f} {c:+6.1f}% | {d:12.1f} {e:7.1f} {f:+6.1f}%")
     return "\n".join(lines)

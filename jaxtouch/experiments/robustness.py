@@ -109,6 +109,8 @@ def checks(doc: dict | None) -> list[tuple[str, bool | None]]:
 
 def section(doc: dict | None) -> list[str]:
     """The report's markdown lines for a robustness result (or why it is missing)."""
+    from jaxtouch.experiments.ood import ood_rows
+
     if doc is None:
         return ["Not run in this reproduction (`jaxtouch reproduce --only robustness`).", ""]
     lines = []
@@ -125,13 +127,8 @@ def section(doc: dict | None) -> list[str]:
                   f"{ood['seeds']} seeds. Errors in mm, reduction vs IDW in %:", "",
                   "| K | in-dist estimator | IDW | vs IDW | held-out estimator | IDW | vs IDW |",
                   "|---|---|---|---|---|---|---|"]
-        for k, b in enumerate(ood["budgets"]):
-            cells = []
-            for name in ("in_distribution", "held_out"):
-                s = sets[name]
-                cells += [f"{1000 * s['error']['estimator'][k]['mean']:.1f}", f"{1000 * s['error']['idw'][k]['mean']:.1f}",
-                          f"{s['reduction']['estimator_vs_idw'][k]['mean']:+.1f}"]
-            lines.append(f"| {b} | " + " | ".join(cells) + " |")
+        for b, (a, i, r, d, e, q) in ood_rows(ood):
+            lines.append(f"| {b} | {a:.1f} | {i:.1f} | {r:+.1f} | {d:.1f} | {e:.1f} | {q:+.1f} |")
         shown = sym["symmetries"]
         if len(shown) > 8:   # the cube's 48: the three worst
             shown = sorted(shown, key=lambda r: -r["estimator_ratio"])[:3]

@@ -201,7 +201,7 @@ def test_cli_simulate_and_bad_file(tmp_path, capsys):
     assert ds.provenance["backend"] == "c" and ds.provenance["mujoco"] == mujoco.__version__
     assert {"mujoco_mjx", "jax", "device"} <= set(ds.provenance)
     assert main(["simulate", "--object", "rope", "--n", "0", "--backend", "c", "--out", str(out)]) == 2
-    assert "jaxtouch: error: --n must be at least 1" in capsys.readouterr().err
+    assert "jaxtouch: error: --n must be an integer >= 1" in capsys.readouterr().err
     bad = tmp_path / "bad.npz"
     bad.write_bytes(out.read_bytes()[:200])
     with pytest.raises(DatasetError, match="not a readable"):
