@@ -21,12 +21,7 @@ log=$OUT/stage.log
 src=$W/data/cloth.npz; [[ -f $src ]] || src=jaxtouch/assets/data/cloth.npz
 [[ -f $H/data/cloth.npz ]] || cp "$src" "$H/data/cloth.npz"
 stamp "cloth data: $src" >> "$log"
-pack() {
-  ( flock 9
-    tar -czf "$OUT/.cloth_models.tgz" --exclude='.*.training' -C "$H" . && mv "$OUT/.cloth_models.tgz" "$OUT/cloth_models.tgz"
-    tar -czf "$OUT/.logs.tgz" -C "$W" logs && mv "$OUT/.logs.tgz" "$OUT/logs.tgz"
-  ) 9> "$W/pack.lock"
-}
+pack() { tgz cloth_models --exclude='.*.training' -C "$H" . && tgz logs -C "$W" logs; }
 job() {  # job NAME OUTPUT COMMAND...: run unless OUTPUT exists, within the budget, then pack
   local name=$1 out=$2; shift 2
   [[ -e $out ]] && { stamp "$name: already there" >> "$log"; return 0; }

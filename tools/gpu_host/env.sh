@@ -44,3 +44,6 @@ if [[ ! -f /tmp/site/.jaxtouch-wheels ]] && compgen -G ".whl/*.whl" >/dev/null; 
 fi
 jt() { python3 -m jaxtouch "$@"; }
 stamp() { echo "[$(date +%T)] $*"; }
+# tgz NAME ARGS...: `tar -czf` ARGS into $OUT/NAME.tgz atomically (a half-written archive never
+# comes back), one archive at a time across a stage's background jobs.
+tgz() { local name=$1; shift; ( flock 9; tar -czf "$OUT/.$name.tgz" "$@" && mv "$OUT/.$name.tgz" "$OUT/$name.tgz" ) 9> "$W/pack.lock"; }

@@ -21,12 +21,10 @@ mkdir -p "$W/ckpt" "$W/logs"
   python3 -c "import jax; print('jax', jax.__version__, jax.devices())"; } > "$log" 2>&1
 pack() {  # pack OBJECT: everything of the object written so far -> $OUT/ckpt_<o>.tgz (and the logs)
   local o=$1
-  ( flock 9
-    ( cd "$W/ckpt" && ls -d "$o"/* 2>/dev/null ) > "$W/pack_$o.list"
-    [[ -s $W/pack_$o.list ]] && tar -czf "$OUT/.ckpt_$o.tgz" -C "$W/ckpt" -T "$W/pack_$o.list" \
-      && mv "$OUT/.ckpt_$o.tgz" "$OUT/ckpt_$o.tgz"
-    tar -czf "$OUT/.logs.tgz" -C "$W" logs && mv "$OUT/.logs.tgz" "$OUT/logs.tgz"
-  ) 9> "$W/pack.lock"
+  local list=$W/pack_$o.$BASHPID.list
+  ( cd "$W/ckpt" && ls -d "$o"/* 2>/dev/null ) > "$list"
+  [[ -s $list ]] && tgz "ckpt_$o" -C "$W/ckpt" -T "$list"; rm -f "$list"
+  tgz logs -C "$W" logs
 }
 data_of() {  # the object's dataset: made on this machine ($W/data, e.g. by regenerate.sh) or the shipped one
   if [[ -f $W/data/$1.npz ]]; then echo "$W/data/$1.npz"; else echo "jaxtouch/assets/data/$1.npz"; fi
