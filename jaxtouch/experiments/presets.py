@@ -124,7 +124,8 @@ def tiny() -> ReproduceConfig:
 
     Command: used by tests/test_reproduce.py (not a CLI preset of its own, but
     `jaxtouch reproduce --preset tiny --out /tmp/t` runs it too).
-    Runtime: well under two minutes on a 2-core CPU.
+    Runtime: about 4 to 7 minutes on a 2-core CPU (259 s inside the test suite, 412 s alone beside
+    a simulation run; almost all of it XLA compilation of the tiny programs).
     Expected result: a REPORT.md with every section filled; the numbers mean nothing
     (tiny models on synthetic shapes).
     """
