@@ -62,7 +62,7 @@ def check_held_out(train_dataset: Dataset, held_out: Dataset) -> None:
 
 def ood_comparison(estimator, idw_power: float, dataset: Dataset, held_out: Dataset, key, *,
                    n_configs: int | None = None, seeds: int = 1, budgets=None, batch_size: int = 8,
-                   check_families: bool = True) -> dict[str, Any]:
+                   check_families: bool = True, test_ids=None) -> dict[str, Any]:
     """Estimator and IDW errors on the in-distribution test split and on the held-out family.
 
     Args:
@@ -76,6 +76,8 @@ def ood_comparison(estimator, idw_power: float, dataset: Dataset, held_out: Data
       budgets: touch budgets (default: the object's).
       batch_size: configurations evaluated at once.
       check_families: refuse a held-out set whose families occur in the training split.
+      test_ids: indices into the test split to use as the in-distribution set (default: its first
+        `n_configs`), e.g. the evaluation order the other experiments of a run score.
 
     Returns:
       {'object', 'budgets', 'seeds', 'sets': {'in_distribution' | 'held_out': {'n_configs',
@@ -98,7 +100,10 @@ def ood_comparison(estimator, idw_power: float, dataset: Dataset, held_out: Data
     for i, (name, part) in enumerate(zip(SETS, (dataset.test, held_out))):
         if len(part) == 0:
             raise DatasetError(f"the {name.replace('_', '-')} set has no configurations")
-        part = part.select(np.arange(min(len(part), n_configs or len(part))))
+        if name == "in_distribution" and test_ids is not None:
+            part = part.select(np.asarray(test_ids))
+        else:
+            part = part.select(np.arange(min(len(part), n_configs or len(part))))
         errors = estimation_errors(methods, params, part.positions, jax.random.fold_in(key, i), budgets, seeds,
                                    batch_size=batch_size)
         summary = summarize(errors, names, budgets, (("estimator", "idw"),))

@@ -59,11 +59,11 @@ def run_robustness(assets) -> tuple[dict, list[dict]]:
         power, _ = assets.baselines(obj)
         key = jax.random.fold_in(jax.random.key(cfg.seed), stable_id(f"robustness/{obj}"))
         dataset = assets.dataset(obj)
+        ids = assets.test_subset(obj, cfg.estimation_configs)   # the configurations every estimation table scores
         ood = ood_comparison(est, power, dataset, held_out, jax.random.fold_in(key, 0),
                              n_configs=cfg.estimation_configs, seeds=cfg.estimation_seeds,
-                             batch_size=cfg.batch_size, check_families=cfg.data != "synthetic")
+                             batch_size=cfg.batch_size, check_families=cfg.data != "synthetic", test_ids=ids)
         budget = int(min(est.spec.budgets))
-        ids = assets.test_subset(obj, cfg.estimation_configs)
         sym = symmetry_report(est, power, dataset.test.positions[ids], jax.random.fold_in(key, 1), budget=budget,
                               seeds=cfg.estimation_seeds, batch_size=max(1, cfg.batch_size // 4))
         payload["objects"][obj] = {"held_out_source": source, "ood": ood, "symmetry": sym,

@@ -72,3 +72,15 @@ def test_family_survives_save_load_select_and_old_files_have_none(setup, tmp_pat
     assert data.load(old).family is None
     with pytest.raises(DatasetError, match="family has shape"):
         data.validate(dataclasses.replace(train, family=np.asarray(["drop"])))
+
+
+def test_given_test_ids_choose_the_in_distribution_configurations(setup):
+    est, train, held = setup
+    key = jax.random.key(4)
+    ids = np.array([1, 0])[: len(train.test)]
+    picked = ood_comparison(est, 2.0, train, held, key, budgets=(4,), test_ids=ids)
+    assert picked["sets"]["in_distribution"]["n_configs"] == len(ids)
+    idw = [m for m in baseline_methods(est.spec, 2.0, None, None) if m[0].name == "idw"][0]
+    errors = estimation_errors((idw[0],), {"idw": idw[1]}, train.test.positions[ids], jax.random.fold_in(key, 0), (4,), 1)
+    assert picked["sets"]["in_distribution"]["error"]["idw"][0]["mean"] == pytest.approx(float(errors.mean(axis=1)[0, 0, 0]), rel=1e-6)
+    assert picked["sets"]["held_out"] == ood_comparison(est, 2.0, train, held, key, budgets=(4,))["sets"]["held_out"]
