@@ -137,6 +137,20 @@ def _say_interrupted(text: str) -> None:
             signal.signal(s, handler)
 
 
+MUJOCO_STACK = "mujoco==4.2.0 mujoco-mjx==4.2.0 warp-lang==1.20.1"
+"""The matched MuJoCo stack pyproject.toml pins (kept equal to it by tests/cli/test_error_boundary.py)."""
+
+
+def missing_dependency_message(module: str) -> str:
+    """The one line for a dependency that is not importable (an install without it, or a GPU host
+    whose site folder lacks it)."""
+    top = module.split(".")[0]
+    if top in ("mujoco", "warp"):
+        return (f"this command needs MuJoCo, but the module {module!r} is not installed; "
+                f"install the pinned stack: pip install {MUJOCO_STACK}")
+    return f"this command needs the module {module!r}, which is not installed; reinstall jaxtouch (pip install jaxtouch) to get its dependencies"
+
+
 def run_args(args: argparse.Namespace) -> int:
     """Run a parsed subcommand behind the error boundary; returns the exit status."""
     from jaxtouch.cli import _args
@@ -172,6 +186,14 @@ def run_args(args: argparse.Namespace) -> int:
     except PARSER_LIMITS as e:
         what = "input nested too deeply" if isinstance(e, RecursionError) else f"unreadable input ({_one_line(e)})"
         print(f"jaxtouch: error: {what}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except ModuleNotFoundError as e:
+        if (e.name or "").split(".")[0] in ("", "jaxtouch"):
+            traceback.print_exc()
+            print("jaxtouch: internal error: this is a bug in jaxtouch, not a problem with your input; "
+                  "please report it with the traceback above", file=sys.stderr)
+            return EXIT_BUG
+        print(f"jaxtouch: error: {missing_dependency_message(e.name)}", file=sys.stderr)
         return EXIT_USER_ERROR
     except Exception:  # noqa: BLE001 (the boundary: a bug keeps its traceback)
         traceback.print_exc()

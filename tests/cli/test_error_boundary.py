@@ -376,6 +376,34 @@ def test_an_unexpected_exception_keeps_its_traceback_and_says_bug(monkeypatch, c
     assert err.strip().splitlines()[-1].startswith("jaxtouch: internal error: this is a bug")
 
 
+def test_a_missing_dependency_is_one_line_naming_what_to_install(monkeypatch, capsys, tmp_path):
+    """A host without MuJoCo (a GPU image whose site folder lacks it) gets the pinned install
+    line, not a traceback; a missing jaxtouch module is still a bug."""
+    import re as _re
+
+    from jaxtouch import cli
+    from jaxtouch.cli import render_vision
+
+    def no_module(name):
+        def run(args):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return run
+
+    monkeypatch.setattr(render_vision, "run", no_module("mujoco"))
+    got, _, err = run_cli(capsys, "render-vision", "--out", tmp_path / "v.npz")
+    assert got == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("jaxtouch: error: this command needs MuJoCo") and cli.MUJOCO_STACK in err
+    monkeypatch.setattr(render_vision, "run", no_module("trimesh"))
+    got, _, err = run_cli(capsys, "render-vision", "--out", tmp_path / "v.npz")
+    assert got == 2 and "'trimesh'" in err and "Traceback" not in err
+    monkeypatch.setattr(render_vision, "run", no_module("jaxtouch.nowhere"))
+    got, _, err = run_cli(capsys, "render-vision", "--out", tmp_path / "v.npz")
+    assert got == 1 and "Traceback" in err and "internal error" in err
+    # The message names exactly the stack pyproject.toml pins.
+    pins = _re.findall(r'"((?:mujoco|mujoco-mjx|warp-lang)==[0-9.]+)"', (Path(__file__).parents[2] / "pyproject.toml").read_text())
+    assert " ".join(pins) == cli.MUJOCO_STACK
+
+
 def test_os_errors_on_paths_are_one_line(monkeypatch, capsys, tmp_path):
     from jaxtouch.cli import show_dataset
 

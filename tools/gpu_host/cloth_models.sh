@@ -5,7 +5,11 @@
 # (on the expected oracle, with the new ensemble), the depth cache and the vision+touch ensemble
 # (256 depth points per frame), then the vision experiment's own learned policy. They are laid
 # out as an asset folder, $W/home/{data,checkpoints/cloth} (what JAXTOUCH_HOME points at), and
-# packed into $OUT/cloth_models.tgz as each one lands. Needs no MuJoCo part. Then, where
+# packed into $OUT/cloth_models.tgz as each one lands. Needs no MuJoCo part when the depth cache
+# comes with the data ($W/data/cloth_vision.npz, rendered on a CPU with `jaxtouch render-vision`);
+# rendering it here needs the MuJoCo stack (the .gpu3 parts). Every job reads $H as
+# JAXTOUCH_HOME, so the checkpoints record data/cloth.npz and checkpoints/cloth/xattn as the
+# shipped models do. Then, where
 # ACQ_OBJECTS names them (e.g. "softbody"), those objects' acquisitions on the shipped
 # ensembles of the tree ($OUT/acq_<object>.tgz). Comes back: cloth_models.tgz, acq_*.tgz, stage.log, logs.tgz.
 #   BUDGET_S=560 bash tools/gpu_host/cloth_models.sh
@@ -20,7 +24,9 @@ log=$OUT/stage.log
   python3 -c "import jax; print('jax', jax.__version__, jax.devices())"; } > "$log" 2>&1
 src=$W/data/cloth.npz; [[ -f $src ]] || src=jaxtouch/assets/data/cloth.npz
 [[ -f $H/data/cloth.npz ]] || cp "$src" "$H/data/cloth.npz"
+[[ -f $W/data/cloth_vision.npz && ! -f $H/data/cloth_vision.npz ]] && cp "$W/data/cloth_vision.npz" "$H/data/"
 stamp "cloth data: $src" >> "$log"
+export JAXTOUCH_HOME=$H
 pack() { tgz cloth_models --exclude='.*.training' -C "$H" . && tgz logs -C "$W" logs; }
 job() {  # job NAME OUTPUT COMMAND...: run unless OUTPUT exists, within the budget, then pack
   local name=$1 out=$2; shift 2
@@ -45,11 +51,11 @@ b=$!
       --out "$C/vision" --seed 0 --no-progress ${VISION_ARGS:-} ) &
 v=$!
 wait $a $b $v
-# The vision experiment's learned policy needs the new vision and touch-only models: read through JAXTOUCH_HOME.
-JAXTOUCH_HOME=$H job vision_policy "$C/vision_acquisition" python3 experiments/vision.py --preset "${VISION_PRESET:-protocol}" \
+# The vision experiment's learned policy needs the new vision and touch-only models (through JAXTOUCH_HOME).
+job vision_policy "$C/vision_acquisition" python3 experiments/vision.py --preset "${VISION_PRESET:-protocol}" \
     --train-policy "$C/vision_acquisition" --policy-preset "${VISION_POLICY_PRESET:-default}"
 for o in ${ACQ_OBJECTS:-}; do
-  job "acquisition_$o" "$W/acq/$o/acquisition" python3 -m jaxtouch train-policy --object "$o" --seed 0 \
+  JAXTOUCH_HOME= job "acquisition_$o" "$W/acq/$o/acquisition" python3 -m jaxtouch train-policy --object "$o" --seed 0 \
       --out "$W/acq/$o/acquisition" --snapshot "$W/acq/$o/acquisition_partial" ${ACQ_ARGS:-}
   tar -czf "$OUT/acq_$o.tgz" -C "$W/acq" "$o" 2>/dev/null
 done
