@@ -187,15 +187,10 @@ def run_args(args: argparse.Namespace) -> int:
         what = "input nested too deeply" if isinstance(e, RecursionError) else f"unreadable input ({_one_line(e)})"
         print(f"jaxtouch: error: {what}", file=sys.stderr)
         return EXIT_USER_ERROR
-    except ModuleNotFoundError as e:
-        if (e.name or "").split(".")[0] in ("", "jaxtouch"):
-            traceback.print_exc()
-            print("jaxtouch: internal error: this is a bug in jaxtouch, not a problem with your input; "
-                  "please report it with the traceback above", file=sys.stderr)
-            return EXIT_BUG
-        print(f"jaxtouch: error: {missing_dependency_message(e.name)}", file=sys.stderr)
-        return EXIT_USER_ERROR
-    except Exception:  # noqa: BLE001 (the boundary: a bug keeps its traceback)
+    except Exception as e:  # noqa: BLE001 (the boundary: a bug keeps its traceback)
+        if isinstance(e, ModuleNotFoundError) and (e.name or "").split(".")[0] not in ("", "jaxtouch"):
+            print(f"jaxtouch: error: {missing_dependency_message(e.name)}", file=sys.stderr)
+            return EXIT_USER_ERROR   # a dependency this install lacks, not a bug
         traceback.print_exc()
         print("jaxtouch: internal error: this is a bug in jaxtouch, not a problem with your input; "
               "please report it with the traceback above", file=sys.stderr)

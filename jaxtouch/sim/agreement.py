@@ -37,7 +37,6 @@ import numpy as np
 
 from jaxtouch.core.data import Dataset
 from jaxtouch.core.errors import JaxtouchError
-from jaxtouch.core.fileio import atomic_path
 
 HIST_BINS = 10
 """Shared bins of each histogram (over the two datasets' joint range)."""
@@ -193,9 +192,8 @@ def agreement_figure(a: Dataset, b: Dataset, result: dict[str, Any] | None = Non
         else:   # rope, soft body: mean height per vertex index
             ax.plot(h), ax.set_ylim(1000 * lo, 1000 * hi)
             ax.set_xlabel("vertex")
-            im = None
         ax.set_title(f"mean height per vertex, mm\n{label}", fontsize=9)
-    if len(shape) == 2 and im is not None:
+    if len(shape) == 2:
         fig.colorbar(im, ax=axes[4], shrink=0.8)
     s = r["settle"]
     fig.suptitle(f"{r['object']}: settle rate {s['a']['rate']:.2f} vs {s['b']['rate']:.2f} "
@@ -206,12 +204,7 @@ def agreement_figure(a: Dataset, b: Dataset, result: dict[str, Any] | None = Non
 def save_agreement_figure(a: Dataset, b: Dataset, path: str | os.PathLike, result: dict | None = None,
                           labels: tuple[str, str] | None = None) -> Path:
     """Write `agreement_figure` as a PNG (atomically)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from jaxtouch.sim.picture import check_png, save_png
 
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise JaxtouchError(f"output must be a .png file, got {path}")
-    fig = agreement_figure(a, b, result, labels)
-    with atomic_path(path) as tmp:
-        FigureCanvasAgg(fig).print_png(str(tmp))
-    return path
+    check_png(path)   # before any drawing
+    return save_png(agreement_figure(a, b, result, labels), path)

@@ -33,7 +33,8 @@ def family_census(object_name: str, families=None, n: int = 8, seed: int = 0, *,
       (rows, datasets): one dict per family (see the module docstring; times in seconds,
       measured on this machine) and {family: Dataset}.
     """
-    from jaxtouch.sim.core import SimReport, simulate
+    from jaxtouch.sim.agreement import settle_rate
+    from jaxtouch.sim.core import simulate
     from jaxtouch.sim.severity import face_down_batch
 
     cfg = config or get_sim_config(object_name)
@@ -41,17 +42,15 @@ def family_census(object_name: str, families=None, n: int = 8, seed: int = 0, *,
         families = tuple(name for name, _ in cfg.families) + tuple(cfg.heldout_families)
     rows, datasets = [], {}
     for family in families:
-        report = SimReport()
         t0 = time.perf_counter()
-        ds = simulate(object_name, n, seed, backend, workers=workers, config=cfg, families=(family,),
-                      report=report)
+        ds = simulate(object_name, n, seed, backend, workers=workers, config=cfg, families=(family,))
         seconds = time.perf_counter() - t0
         down = np.asarray(face_down_batch(ds.positions, cfg))
+        settle = settle_rate(ds)          # the dataset records the run's rejections
         rows.append({
             "object": object_name, "family": family, "held_out": family in cfg.heldout_families,
-            "n": len(ds), "tried": len(ds) + report.n_rejected,
-            "settle_rate": len(ds) / (len(ds) + report.n_rejected),
-            "rejected_by_reason": dict(report.reasons), "seconds": round(seconds, 2),
+            "n": len(ds), "tried": settle["tried"], "settle_rate": settle["rate"],
+            "rejected_by_reason": settle["rejected_by_reason"], "seconds": round(seconds, 2),
             "settled_per_second": len(ds) / seconds,
             "mean_settle_time": ds.sim_params["mean_settle_time"],
             "face_down_mean": float(down.mean()), "face_down_majority": float(np.mean(down > 0.5)),

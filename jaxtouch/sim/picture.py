@@ -84,14 +84,25 @@ def dataset_figure(dataset: Dataset, n: int = 12, *, columns: int | None = None,
 
 def save_dataset_picture(dataset: Dataset, path: str | os.PathLike, n: int = 12) -> Path:
     """Write the grid picture as a PNG, atomically; returns the path."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     if n < 1:
         raise JaxtouchError(f"n must be at least 1, got {n}")
+    check_png(path)
+    return save_png(dataset_figure(dataset, n), path)
+
+
+def check_png(path: str | os.PathLike) -> Path:
+    """`path` as a Path; a JaxtouchError unless it names a .png file."""
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise JaxtouchError(f"output must be a .png file, got {path}")
-    fig = dataset_figure(dataset, n)
+    return path
+
+
+def save_png(fig, path: str | os.PathLike) -> Path:
+    """Write a matplotlib Figure to the .png `path` atomically (no half-written file); returns it."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    path = check_png(path)
     with atomic_path(path) as tmp:
         FigureCanvasAgg(fig).print_png(str(tmp))
     return path

@@ -57,6 +57,6 @@ job vision_policy "$C/vision_acquisition" python3 experiments/vision.py --preset
 for o in ${ACQ_OBJECTS:-}; do
   JAXTOUCH_HOME= job "acquisition_$o" "$W/acq/$o/acquisition" python3 -m jaxtouch train-policy --object "$o" --seed 0 \
       --out "$W/acq/$o/acquisition" --snapshot "$W/acq/$o/acquisition_partial" ${ACQ_ARGS:-}
-  tar -czf "$OUT/acq_$o.tgz" -C "$W/acq" "$o" 2>/dev/null
+  tgz "acq_$o" -C "$W/acq" "$o" 2>/dev/null
 done
 pack; stamp done >> "$log"; ls -la "$OUT" >> "$log"
