@@ -36,6 +36,14 @@ def main(argv=None) -> int:
                              "its own expected oracle (the preset's models and acquisition schedule) into DIR")
     parser.add_argument("--policy-preset", default=None,
                         help="acquisition schedule of --train-policy (default: the preset's, e.g. default or tiny)")
+    parser.add_argument("--oracle-batch-size", type=int, default=None,
+                        help="--train-policy: oracle candidates reconstructed at once (default: the preset's "
+                             "oracle_candidates; lower it when the GPU runs out of memory)")
+    parser.add_argument("--rollout-batch-size", type=int, default=None,
+                        help="--train-policy: training rollouts run at once (default: the preset's oracle_batch_size)")
+    parser.add_argument("--snapshot", default=None, metavar="DIR",
+                        help="--train-policy: also write the policy of the rounds completed so far into DIR "
+                             "after each round (a time-limited job keeps them)")
     args = parser.parse_args(argv)
 
     from jaxtouch.experiments import assets, presets, results
@@ -45,8 +53,9 @@ def main(argv=None) -> int:
     overrides = {k: v for k, v in {"active_configs": args.configs, "active_seeds": args.seeds,
                                     "oracle_configs": args.oracle_configs, "oracle_seeds": args.oracle_seeds}.items()
                  if v is not None}
-    for name, value in overrides.items():
-        if value < 1:
+    for name, value in {**overrides, "oracle_batch_size": args.oracle_batch_size,
+                        "rollout_batch_size": args.rollout_batch_size}.items():
+        if value is not None and value < 1:
             parser.error(f"--{name.replace('active_', '').replace('_', '-')} must be at least 1, got {value}")
     if args.oracle_sampled is not None:
         if args.oracle_sampled < 0:
@@ -63,8 +72,12 @@ def main(argv=None) -> int:
 
         vd = vision_exp.vision_data(store, "cloth", exp.camera, exp.render_workers)
         vest = vision_exp.vision_estimator(store, "cloth", vd, exp)
-        schedule = train_preset(args.policy_preset) if args.policy_preset else None
-        path = vision_exp.train_vision_policy(store, "cloth", vd, vest, exp, args.train_policy, schedule)
+        schedule = train_preset(args.policy_preset or config.acquisition_preset)
+        schedule = dataclasses.replace(
+            schedule, oracle_batch_size=args.oracle_batch_size or schedule.oracle_batch_size,
+            rollout_batch_size=args.rollout_batch_size or schedule.rollout_batch_size)
+        path = vision_exp.train_vision_policy(store, "cloth", vd, vest, exp, args.train_policy, schedule,
+                                              snapshot=args.snapshot)
         print(f"wrote {path} in {time.perf_counter() - t0:.0f} s")
         return 0
     payload, rows = vision_exp.run_vision(store, "cloth", exp)

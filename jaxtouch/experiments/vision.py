@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -249,6 +250,13 @@ VISION_POLICY_DIR = "vision_acquisition"
 """Checkpoint directory name (beside `vision/`) of the learned policy trained for this experiment."""
 
 
+def _rounds_note(config_path: Path) -> str:
+    """' (R of N training rounds)' for a policy whose training stopped early (a snapshot), else ''."""
+    meta = json.loads(config_path.read_text())
+    done, planned = meta.get("rounds_completed"), (meta.get("train_config") or {}).get("rounds")
+    return f" ({done} of {planned} training rounds)" if done is not None and planned and done < planned else ""
+
+
 def vision_policy_path(assets, obj: str, vd: VisionData, vest, cfg: VisionExperimentConfig):
     """(checkpoint, description) of the experiment's learned policy.
 
@@ -264,20 +272,23 @@ def vision_policy_path(assets, obj: str, vd: VisionData, vest, cfg: VisionExperi
         return path, "acquisition trained on vision+touch rollouts against this experiment's expected oracle"
     shipped = acquisition.default_path(obj).parent / VISION_POLICY_DIR
     if (shipped / "config.json").is_file():
-        return shipped, "acquisition trained on vision+touch rollouts against this experiment's expected oracle"
+        return shipped, ("acquisition trained on vision+touch rollouts against this experiment's expected oracle"
+                         + _rounds_note(shipped / "config.json"))
     return (Path(assets.acquisition_path(obj)),
             "touch-only acquisition network applied to the vision+touch belief (no vision policy shipped)")
 
 
 def train_vision_policy(assets, obj: str, vd: VisionData, vest, cfg: VisionExperimentConfig, out,
-                        train_config: acquisition.TrainConfig | None = None):
+                        train_config: acquisition.AcquisitionTrainConfig | None = None, snapshot=None):
     """Train the learned acquisition on vision+touch rollouts against the experiment's own oracle.
 
     The library's trainer (`jaxtouch.active.acquisition.train`), with a belief per training
     configuration: the vision+touch ensemble closed over one noisy depth frame of it (key
     fold_in(rollout key, FRAME_STREAM), as in the evaluation), and targets from the expected
     oracle of the experiment's objective (occluded vertices by default, `oracle_objective`).
-    Configurations without an occluded vertex are left out, as in the evaluation.
+    Configurations without an occluded vertex are left out, as in the evaluation. With
+    `snapshot` (a directory) the policy of the rounds completed so far is written there after
+    each round, atomically, with `rounds_completed` in its meta.
     """
     import dataclasses as dc
 
@@ -305,15 +316,24 @@ def train_vision_policy(assets, obj: str, vd: VisionData, vest, cfg: VisionExper
         return ensemble.belief_fn(params, observe(jax.random.fold_in(key, FRAME_STREAM), r, camera, points)), w
 
     t0 = time.perf_counter()
+
+    def meta(history, rounds_done):
+        return {"object": obj, "estimator": display_path(vest.path) if vest.path else None,
+                "objective": cfg.oracle_objective, "train_config": dc.asdict(tc), "camera": camera.to_dict(),
+                "device": jax.devices()[0].device_kind, "wall_time_s": round(time.perf_counter() - t0, 2),
+                "rounds_completed": rounds_done,
+                "history": {k: [float(x) for x in v] for k, v in history.items()}}
+
+    def on_round(rounds_done, params, history):
+        acquisition.save(snapshot, params, acquisition.AcquisitionConfig(), meta(history, rounds_done))
+        assets.log(f"  {obj} vision acquisition snapshot after round {rounds_done}/{tc.rounds}: {snapshot}")
+
     params, history = acquisition.train(
         spec, ensemble.belief, vest.params, positions[keep], acquisition.AcquisitionConfig(), tc,
         jax.random.key(rc.training_seed), log=lambda line: assets.log(f"  {obj} vision acquisition {line}"),
-        extras=(jnp.asarray(ranges[keep]), jnp.asarray(weights[keep])), belief_for=belief_for)
-    meta = {"object": obj, "estimator": display_path(vest.path) if vest.path else None,
-            "objective": cfg.oracle_objective, "train_config": dc.asdict(tc), "camera": camera.to_dict(),
-            "device": jax.devices()[0].device_kind, "wall_time_s": round(time.perf_counter() - t0, 2),
-            "history": {k: [float(x) for x in v] for k, v in history.items()}}
-    acquisition.save(out, params, acquisition.AcquisitionConfig(), meta)
+        extras=(jnp.asarray(ranges[keep]), jnp.asarray(weights[keep])), belief_for=belief_for,
+        on_round=on_round if snapshot is not None else None)
+    acquisition.save(out, params, acquisition.AcquisitionConfig(), meta(history, tc.rounds))
     assets.log(f"trained the {obj} vision acquisition in {time.perf_counter() - t0:.1f}s -> {out}")
     return Path(out)
 

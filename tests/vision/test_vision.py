@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -291,3 +292,28 @@ def mean_vertex_error_plain(a, b):
     from jaxtouch.core.metrics import mean_vertex_error
 
     return mean_vertex_error(a, b)
+
+
+def test_a_policy_stopped_early_says_how_many_rounds_it_had(tmp_path):
+    """The vision experiment names a shipped snapshot's rounds (R of N) and says nothing of a
+    finished policy."""
+    from jaxtouch.experiments import vision as vexp
+
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"rounds_completed": 3, "train_config": {"rounds": 4}}))
+    assert vexp._rounds_note(path) == " (3 of 4 training rounds)"
+    path.write_text(json.dumps({"rounds_completed": 4, "train_config": {"rounds": 4}}))
+    assert vexp._rounds_note(path) == ""
+    path.write_text(json.dumps({"train_config": {"rounds": 4}}))        # written before the key existed
+    assert vexp._rounds_note(path) == ""
+
+
+@pytest.mark.parametrize("flag", ["--oracle-batch-size", "--rollout-batch-size"])
+def test_vision_script_refuses_a_batch_size_below_one(flag):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    r = subprocess.run([sys.executable, str(root / "experiments" / "vision.py"), "--train-policy", "x", flag, "0"],
+                       capture_output=True, text=True, cwd=root)
+    assert r.returncode == 2 and f"{flag} must be at least 1, got 0" in r.stderr.strip().splitlines()[-1]

@@ -11,7 +11,7 @@
 # JAXTOUCH_HOME, so the checkpoints record data/cloth.npz and checkpoints/cloth/xattn as the
 # shipped models do. Then, where
 # ACQ_OBJECTS names them (e.g. "softbody"), those objects' acquisitions on the shipped
-# ensembles of the tree ($OUT/acq_<object>.tgz). Comes back: cloth_models.tgz, acq_*.tgz, stage.log, logs.tgz.
+# ensembles of the tree ($OUT/acq_<object>.tgz). Comes back: cloth_models.tgz (what this call made), acq_*.tgz, stage.log, logs.tgz.
 #   BUDGET_S=560 bash tools/gpu_host/cloth_models.sh
 # (a CPU smoke test: W=/tmp/jtc OUT=/tmp/outc TRAIN_ARGS="--steps 10 --batch-size 4 --width 16 --members 2"
 #  ACQ_ARGS="--preset tiny" VISION_ARGS="--steps 10 --batch-size 4 --width 16 --members 2 --points 16"
@@ -27,14 +27,19 @@ src=$W/data/cloth.npz; [[ -f $src ]] || src=jaxtouch/assets/data/cloth.npz
 [[ -f $W/data/cloth_vision.npz && ! -f $H/data/cloth_vision.npz ]] && cp "$W/data/cloth_vision.npz" "$H/data/"
 stamp "cloth data: $src" >> "$log"
 export JAXTOUCH_HOME=$H
-pack() { tgz cloth_models --exclude='.*.training' -C "$H" . && tgz logs -C "$W" logs; }
+# Only what this call made comes back (a carried-in home stays out: one file may hold 16 MiB at most).
+made=$W/made.txt; touch "$made"
+pack() { local list; list=$(sort -u "$made"); [[ -n $list ]] || { tgz logs -C "$W" logs; return; }
+         tgz cloth_models --exclude='.*.training' -C "$H" $list && tgz logs -C "$W" logs; }
 job() {  # job NAME OUTPUT COMMAND...: run unless OUTPUT exists, within the budget, then pack
   local name=$1 out=$2; shift 2
   [[ -e $out ]] && { stamp "$name: already there" >> "$log"; return 0; }
   (( end - SECONDS > 40 )) || { stamp "$name: no time" >> "$log"; return 1; }
   stamp "start $name" >> "$log"
   ( time timeout $((end - SECONDS - 15)) "$@" ) > "$W/logs/$name.log" 2>&1
-  local rc=$?; stamp "$name rc=$rc" >> "$log"; pack; return $rc
+  local rc=$?; stamp "$name rc=$rc" >> "$log"
+  [[ -e $out ]] && ( flock 9; echo "${out#"$H"/}" >> "$made" ) 9> "$W/made.lock"
+  pack; return $rc
 }
 D=$H/data/cloth.npz
 ( job train_xattn "$C/xattn" python3 -m jaxtouch train --object cloth --data "$D" --out "$C/xattn" --seed 0 --no-progress ${TRAIN_ARGS:-}
@@ -52,8 +57,12 @@ b=$!
 v=$!
 wait $a $b $v
 # The vision experiment's learned policy needs the new vision and touch-only models (through JAXTOUCH_HOME).
+# 16 candidates x 8 rollouts at once: 200 asked for 114 GiB on an H200, 50 for more than an H100 has.
 job vision_policy "$C/vision_acquisition" python3 experiments/vision.py --preset "${VISION_PRESET:-protocol}" \
-    --train-policy "$C/vision_acquisition" --policy-preset "${VISION_POLICY_PRESET:-default}"
+    --train-policy "$C/vision_acquisition" --policy-preset "${VISION_POLICY_PRESET:-default}" \
+    --oracle-batch-size "${VISION_ORACLE_BATCH:-16}" --rollout-batch-size 8 --snapshot "$C/vision_acquisition_partial"
+[[ -d $C/vision_acquisition || ! -d $C/vision_acquisition_partial ]] || {
+  echo checkpoints/cloth/vision_acquisition_partial >> "$made"; pack; }
 for o in ${ACQ_OBJECTS:-}; do
   JAXTOUCH_HOME= job "acquisition_$o" "$W/acq/$o/acquisition" python3 -m jaxtouch train-policy --object "$o" --seed 0 \
       --out "$W/acq/$o/acquisition" --snapshot "$W/acq/$o/acquisition_partial" ${ACQ_ARGS:-}
