@@ -148,7 +148,7 @@ def quick() -> ReproduceConfig:
     configurations x 3 seeds; cheap policies over 15 configurations x 2 seeds; the oracle
     over 3 configurations x 2 seeds and, to fit a CPU, scoring 32 random candidates per step
     (a lower bound on the full oracle, flagged in the report). The vision experiment uses the
-    shipped `checkpoints/cloth/vision` (64 depth points per frame) and the cached renders
+    shipped `checkpoints/cloth/vision` (256 depth points per frame) and the cached renders
     `data/cloth_vision.npz`, at the same sizes. Runtime on the 2-core CPU: see the README.
     """
     return ReproduceConfig(
