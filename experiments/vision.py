@@ -44,6 +44,9 @@ def main(argv=None) -> int:
     parser.add_argument("--snapshot", default=None, metavar="DIR",
                         help="--train-policy: also write the policy of the rounds completed so far into DIR "
                              "after each round (a time-limited job keeps them)")
+    parser.add_argument("--state", default=None, metavar="FILE.npz",
+                        help="--train-policy: keep the whole training state in FILE after each round and resume "
+                             "from it when it exists (a schedule longer than one job is finished by rerunning)")
     args = parser.parse_args(argv)
 
     from jaxtouch.experiments import assets, presets, results
@@ -77,7 +80,7 @@ def main(argv=None) -> int:
             schedule, oracle_batch_size=args.oracle_batch_size or schedule.oracle_batch_size,
             rollout_batch_size=args.rollout_batch_size or schedule.rollout_batch_size)
         path = vision_exp.train_vision_policy(store, "cloth", vd, vest, exp, args.train_policy, schedule,
-                                              snapshot=args.snapshot)
+                                              snapshot=args.snapshot, state=args.state)
         print(f"wrote {path} in {time.perf_counter() - t0:.0f} s")
         return 0
     payload, rows = vision_exp.run_vision(store, "cloth", exp)

@@ -390,6 +390,7 @@ def train(
     on_round: Callable[[int, Any, dict], None] | None = None,
     extras=None,
     belief_for: Callable | None = None,
+    state: str | os.PathLike | None = None,
 ):
     """Train the acquisition by regression onto oracle targets from rounds of eps-greedy rollouts.
 
@@ -416,6 +417,11 @@ def train(
         e.g. to snapshot the policy so far (time-limited jobs keep the completed rounds).
       extras, belief_for: a belief (and error weights) per configuration, as in `collect`;
         `belief_for(belief_params, extra, key)` here, so the parameters stay a jit argument.
+      state: a file (.npz) that holds the whole training state after each round (network,
+        Adam state, the buffer so far, history), written atomically. If it exists, training
+        resumes after its last round, and ends as an uncut run with the same arguments
+        would (the round keys are fixed by `key`); a state written by other arguments is
+        refused. For jobs longer than one time-limited call.
 
     Returns:
       (params, history): history is a dict of per-step losses (`loss`, `mse`, `rank`,
@@ -459,8 +465,13 @@ def train(
         donate_argnums=(0,),
     )
     history: dict[str, list] = {"loss": [], "mse": [], "rank": [], "collection_final_error": [], "seconds": []}
-    filled = 0
-    for r in range(train_config.rounds):
+    filled = start = 0
+    fingerprint = _state_fingerprint(spec, config, train_config, train_vertices, key, extras)
+    if state is not None and Path(state).is_file():
+        start, filled, params, opt_state, buffer, history = _load_state(state, fingerprint, params, opt_state, buffer)
+        if log is not None:
+            log(f"resumed after round {start}/{train_config.rounds} from {state} ({filled} states)")
+    for r in range(start, train_config.rounds):
         interrupts.check()
         t0 = time.perf_counter()
         k_round = jax.random.fold_in(k_rounds, r)
@@ -488,9 +499,63 @@ def train(
                 f"loss {stats[:10, 0].mean():.3f} -> {stats[-10:, 0].mean():.3f}, "
                 f"{history['seconds'][-1]:.1f}s"
             )
+        if state is not None:
+            _save_state(state, fingerprint, r + 1, filled, params, opt_state, buffer, history)
         if on_round is not None:
             on_round(r + 1, params, history)
     return params, history
+
+
+def _state_fingerprint(spec, config, train_config, train_vertices, key, extras) -> str:
+    """What a saved training state must have been made with to be resumed: the object, both
+    configs, the training configurations, the key and the extras."""
+    import hashlib
+    import json
+
+    h = hashlib.sha256(json.dumps([spec.name, dataclasses.asdict(config), dataclasses.asdict(train_config)],
+                                  sort_keys=True, default=str).encode())
+    for leaf in [train_vertices, jax.random.key_data(key), *jax.tree.leaves(extras)]:
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return h.hexdigest()
+
+
+def _save_state(path, fingerprint, rounds_done, filled, params, opt_state, buffer, history) -> None:
+    import json
+
+    from jaxtouch.core.fileio import atomic_path
+
+    arrays = {f"params_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(params))}
+    arrays |= {f"opt_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(opt_state))}
+    arrays |= {f"buffer_{name}": np.asarray(getattr(buffer, name)[:filled]) for name in ("features", "targets", "valid")}
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, fingerprint=np.asarray(fingerprint), rounds_done=np.asarray(rounds_done),
+                     filled=np.asarray(filled), history=np.asarray(json.dumps(history)), **arrays)
+
+
+def _load_state(path, fingerprint, params, opt_state, buffer):
+    """(rounds done, states filled, params, opt_state, buffer, history) from `_save_state`'s file,
+    into the structures of a fresh start."""
+    import json
+    import zipfile
+
+    try:
+        with np.load(path) as z:
+            if str(z["fingerprint"]) != fingerprint:
+                raise StopIteration
+            filled = int(z["filled"])
+            leaves = [jnp.asarray(z[f"params_{i}"]) for i in range(len(jax.tree.leaves(params)))]
+            params = jax.tree.unflatten(jax.tree.structure(params), leaves)
+            leaves = [jnp.asarray(z[f"opt_{i}"]) for i in range(len(jax.tree.leaves(opt_state)))]
+            opt_state = jax.tree.unflatten(jax.tree.structure(opt_state), leaves)
+            buffer = Transitions(**{name: getattr(buffer, name).at[:filled].set(jnp.asarray(z[f"buffer_{name}"]))
+                                    for name in ("features", "targets", "valid")})
+            return int(z["rounds_done"]), filled, params, opt_state, buffer, json.loads(str(z["history"]))
+    except StopIteration:
+        raise ConfigError(f"{path}: a training state of other arguments (object, schedule, data or seed); "
+                          "delete it or name another --state") from None
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        raise CheckpointError(f"{path}: not a readable acquisition training state ({type(e).__name__}: {e})") from None
 
 
 def save(path: str | os.PathLike, params, config: AcquisitionConfig, meta: dict | None = None, *,

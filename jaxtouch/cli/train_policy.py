@@ -8,7 +8,10 @@ oracle scores every candidate and the network regresses onto those scores. The
 checkpoint (config.json + orbax params/) is written atomically when training completes.
 With --snapshot DIR the policy of the rounds completed so far is also written (atomically)
 to DIR after every round, its config.json saying how many of the rounds it has seen: a job
-cut off by a time limit keeps a usable, honestly labelled policy.
+cut off by a time limit keeps a usable, honestly labelled policy. With --state FILE.npz the
+whole training state (network, Adam state, collected states) is kept there after every round,
+and a rerun of the same command resumes after the last completed round: a schedule longer than
+one time-limited job is finished by running it again.
 """
 
 from __future__ import annotations
@@ -52,10 +55,13 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of initialization, configuration draws and rollouts")
     p.add_argument("--snapshot", type=Path, default=None,
                    help="also write the policy after every round to this directory (replaced each round)")
+    p.add_argument("--state", type=Path, default=None,
+                   help="keep the whole training state in this .npz after every round and resume from it "
+                        "when it exists (same arguments)")
     p.add_argument("--no-augment-symmetry", action="store_true",
                    help="do not relabel collected configurations by random grid symmetries (on by default)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
-    _args.declare_outputs(p, out=_args.DIRECTORY, snapshot=_args.DIRECTORY,
+    _args.declare_outputs(p, out=_args.DIRECTORY, snapshot=_args.DIRECTORY, state=(".npz",),
                           flags={"configs_per_round": "--configs", "steps_per_round": "--steps"})
     p.set_defaults(func=run)
 
@@ -139,7 +145,7 @@ def run(args) -> int:
     params, history = acquisition.train(
         spec, est.ensemble.belief, est.params, train_set.positions, config, schedule,
         jax.random.key(args.seed), log=lambda line: print(line, flush=True),
-        on_round=snapshot if args.snapshot is not None else None,
+        on_round=snapshot if args.snapshot is not None else None, state=args.state,
     )
     info = meta(history, schedule.rounds)
     acquisition.save(args.out, params, config, info)

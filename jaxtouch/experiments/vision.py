@@ -279,7 +279,8 @@ def vision_policy_path(assets, obj: str, vd: VisionData, vest, cfg: VisionExperi
 
 
 def train_vision_policy(assets, obj: str, vd: VisionData, vest, cfg: VisionExperimentConfig, out,
-                        train_config: acquisition.AcquisitionTrainConfig | None = None, snapshot=None):
+                        train_config: acquisition.AcquisitionTrainConfig | None = None, snapshot=None,
+                        state=None):
     """Train the learned acquisition on vision+touch rollouts against the experiment's own oracle.
 
     The library's trainer (`jaxtouch.active.acquisition.train`), with a belief per training
@@ -288,7 +289,8 @@ def train_vision_policy(assets, obj: str, vd: VisionData, vest, cfg: VisionExper
     oracle of the experiment's objective (occluded vertices by default, `oracle_objective`).
     Configurations without an occluded vertex are left out, as in the evaluation. With
     `snapshot` (a directory) the policy of the rounds completed so far is written there after
-    each round, atomically, with `rounds_completed` in its meta.
+    each round, atomically, with `rounds_completed` in its meta. With `state` (an .npz) the
+    whole training state is kept there and a rerun resumes from it (`acquisition.train`).
     """
     import dataclasses as dc
 
@@ -332,7 +334,7 @@ def train_vision_policy(assets, obj: str, vd: VisionData, vest, cfg: VisionExper
         spec, ensemble.belief, vest.params, positions[keep], acquisition.AcquisitionConfig(), tc,
         jax.random.key(rc.training_seed), log=lambda line: assets.log(f"  {obj} vision acquisition {line}"),
         extras=(jnp.asarray(ranges[keep]), jnp.asarray(weights[keep])), belief_for=belief_for,
-        on_round=on_round if snapshot is not None else None)
+        on_round=on_round if snapshot is not None else None, state=state)
     acquisition.save(out, params, acquisition.AcquisitionConfig(), meta(history, tc.rounds))
     assets.log(f"trained the {obj} vision acquisition in {time.perf_counter() - t0:.1f}s -> {out}")
     return Path(out)

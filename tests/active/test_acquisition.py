@@ -11,7 +11,7 @@ import pytest
 from jaxtouch.active import acquisition, oracle
 from jaxtouch.active.rollout import PolicyContext
 from jaxtouch.core import data
-from jaxtouch.core.errors import CheckpointError
+from jaxtouch.core.errors import CheckpointError, ConfigError
 from jaxtouch.core.metrics import mean_vertex_error
 from jaxtouch.core.objects import get_object
 from jaxtouch.core.touch import random_touches, touch_noise
@@ -149,3 +149,41 @@ def test_regression_loss_falls_and_checkpoint_round_trips(rope, tmp_path):
         acquisition.load(path)
     with pytest.raises(CheckpointError):
         acquisition.load(tmp_path / "nowhere")
+
+
+class _Cut(Exception):
+    pass
+
+
+def test_a_cut_run_resumes_from_its_state_and_ends_as_an_uncut_run(rope, tmp_path):
+    spec, ensemble, params, vertices = rope
+    config = acquisition.AcquisitionConfig(hidden=(8,))
+    schedule = acquisition.AcquisitionTrainConfig(rounds=3, configs_per_round=2, steps_per_round=5, batch_states=4, budget=5)
+    run = functools.partial(acquisition.train, spec, ensemble.belief, params, vertices, config, schedule,
+                            jax.random.key(4), log=None)
+    whole, whole_history = run()
+
+    def cut_after_first(rounds_done, *_):
+        if rounds_done == 1:
+            raise _Cut
+    state = tmp_path / "state.npz"
+    with pytest.raises(_Cut):
+        run(state=state, on_round=cut_after_first)
+    with np.load(state) as z:
+        assert int(z["rounds_done"]) == 1
+    lines = []
+    resumed, resumed_history = run(state=state, log=lines.append)
+    assert lines[0].startswith("resumed after round 1/3") and len(lines) == 3   # rounds 2 and 3 only
+    for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(whole_history["mse"], resumed_history["mse"])
+    assert whole_history["collection_final_error"] == resumed_history["collection_final_error"]
+
+    # A state of other arguments is refused, and so is a file that is not one.
+    with pytest.raises(ConfigError, match="other arguments"):
+        acquisition.train(spec, ensemble.belief, params, vertices, config, schedule, jax.random.key(5), log=None,
+                          state=state)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(CheckpointError, match="not a readable acquisition training state"):
+        run(state=bad)

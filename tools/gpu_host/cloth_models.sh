@@ -58,9 +58,12 @@ v=$!
 wait $a $b $v
 # The vision experiment's learned policy needs the new vision and touch-only models (through JAXTOUCH_HOME).
 # 16 candidates x 8 rollouts at once: 200 asked for 114 GiB on an H200, 50 for more than an H100 has.
+# Its 4 rounds (about 170 s each on an H100) outlast one call: the training state is kept in $W after
+# every round, so the same command again on the warm machine resumes after the last round it finished.
 job vision_policy "$C/vision_acquisition" python3 experiments/vision.py --preset "${VISION_PRESET:-protocol}" \
     --train-policy "$C/vision_acquisition" --policy-preset "${VISION_POLICY_PRESET:-default}" \
-    --oracle-batch-size "${VISION_ORACLE_BATCH:-16}" --rollout-batch-size 8 --snapshot "$C/vision_acquisition_partial"
+    --oracle-batch-size "${VISION_ORACLE_BATCH:-16}" --rollout-batch-size 8 --snapshot "$C/vision_acquisition_partial" \
+    --state "$W/vision_policy_state.npz"
 [[ -d $C/vision_acquisition || ! -d $C/vision_acquisition_partial ]] || {
   echo checkpoints/cloth/vision_acquisition_partial >> "$made"; pack; }
 for o in ${ACQ_OBJECTS:-}; do
