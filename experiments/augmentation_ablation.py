@@ -8,7 +8,8 @@
 Trains one estimator per cell, {the drop-only set (--old-data), the scene-family set (--data,
 default the shipped one)} x {augmentation off, on}, with the same architecture, schedule and
 seed, into --work (a cell whose checkpoint is there is not trained again; an interrupted one
-resumes). Each model is then scored on both sets' test splits at K = --budget, the same
+resumes). Each model is then scored on both sets' test splits and on a held-out scene family
+(--held-out, default the shipped edge set: no cell trained on it) at K = --budget, the same
 physical touches under every grid symmetry (`jaxtouch.experiments.symmetry`): the error as
 labelled, the mean over all the labellings (the error of a material that lands any way up), the
 worst ratio to the unrelabelled error, and the same for IDW (invariant by construction). Prints a
@@ -60,6 +61,9 @@ def main(argv=None) -> int:
     p.add_argument("--object", default="cloth", choices=("rope", "cloth", "softbody"))
     p.add_argument("--old-data", required=True, help="the drop-only dataset .npz (e.g. from the git history)")
     p.add_argument("--data", default=None, help="the scene-family dataset .npz (default: the shipped one)")
+    p.add_argument("--held-out", default=None,
+                   help="a held-out scene family scored beside the two test splits (default: the shipped "
+                        "<object>_edge set where there is one; 'none' to leave it out)")
     p.add_argument("--work", required=True, help="directory of the four trained checkpoints")
     p.add_argument("--steps", type=int, default=2500, help="Adam steps per member (default 2500)")
     p.add_argument("--members", type=int, default=5, help="ensemble size (default 5)")
@@ -85,7 +89,16 @@ def main(argv=None) -> int:
     try:
         sets = {"drop-only": (args.old_data, data.load(args.old_data)),
                 "families": (args.data or args.object, data.load(args.data or args.object))}
-        for name, (path, ds) in sets.items():
+        tests = dict(sets)
+        if args.held_out != "none":
+            from jaxtouch.core.assets import dataset_file
+
+            held = args.held_out or dataset_file(args.object, "edge")
+            if args.held_out or Path(held).is_file():
+                held_ds = data.load(held)
+                # Every configuration of a held-out family: none of them was trained on.
+                tests["held-out"] = (str(held), held_ds)
+        for name, (path, ds) in tests.items():
             if ds.object != args.object:
                 raise JaxtouchError(f"{path} holds {ds.object} configurations, not {args.object}")
         spec = sets["families"][1].spec
@@ -105,8 +118,8 @@ def main(argv=None) -> int:
                           out, progress=False, data_source=str(path))
                 est = jaxtouch.load(out)
                 test = {}
-                for test_name, (_, test_ds) in sets.items():
-                    x = test_ds.test.positions[: args.configs]
+                for test_name, (_, test_ds) in tests.items():
+                    x = (test_ds.positions if test_name == "held-out" else test_ds.test.positions)[: args.configs]
                     test[test_name] = summarise(symmetry_report(est, power, x, jax.random.key(0), budget=budget,
                                                                 seeds=args.seeds))
                 cells.append({"data": data_name, "augment": augment, "checkpoint": str(out), "test": test})
@@ -117,7 +130,7 @@ def main(argv=None) -> int:
     doc = {"object": args.object, "budget": budget, "configs": args.configs, "seeds": args.seeds,
            "idw_power": float(power), "device": jax.devices()[0].device_kind,
            "train": {"steps": args.steps, "members": args.members, "seed": 0},
-           "test_sets": {k: str(v[0]) for k, v in sets.items()},
+           "test_sets": {k: str(v[0]) for k, v in tests.items()},
            "cells": cells}
     print(format_table(doc))
     if args.out:

@@ -31,11 +31,13 @@ def test_summary_reads_the_labelled_row_the_mean_and_idw():
     assert s["worst_ratio"] == 2.0 and s["idw_error"] == 0.04
 
 
-def test_scores_every_cell_on_both_test_sets_from_existing_checkpoints(tmp_path, capsys):
+def test_scores_every_cell_on_both_test_sets_and_the_held_out_family_from_existing_checkpoints(tmp_path, capsys):
     mod = _script()
     old, new = tmp_path / "old.npz", tmp_path / "new.npz"
     data.save_dataset(data.synthetic("rope", 20, seed=1), old)
     data.save_dataset(data.synthetic("rope", 20, seed=2), new)
+    held = tmp_path / "held.npz"
+    data.save_dataset(data.synthetic("rope", 4, seed=3), held)
     spec = get_object("rope")
     mc, tc = ModelConfig(grid_shape=spec.grid_shape, width=16), train.TrainConfig(steps=1, members=1)
     for d in ("drop-only", "families"):                  # untrained checkpoints: only the scoring runs here
@@ -44,12 +46,12 @@ def test_scores_every_cell_on_both_test_sets_from_existing_checkpoints(tmp_path,
                             train.checkpoint_config(spec, mc, tc, {}))
     out = tmp_path / "r" / "aug.json"
     assert mod.main(["--object", "rope", "--old-data", str(old), "--data", str(new), "--work", str(tmp_path / "work"),
-                     "--configs", "2", "--seeds", "1", "--out", str(out)]) == 0
+                     "--held-out", str(held), "--configs", "2", "--seeds", "1", "--out", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert [(c["data"], c["augment"]) for c in doc["cells"]] == [
         ("drop-only", False), ("drop-only", True), ("families", False), ("families", True)]
     for c in doc["cells"]:
-        assert set(c["test"]) == {"drop-only", "families"}
+        assert set(c["test"]) == {"drop-only", "families", "held-out"}
         assert all(r["worst_ratio"] >= 1.0 and r["error"] > 0 for r in c["test"].values())
     # The same weights score the same on each set, whichever cell they sit in.
     assert doc["cells"][0]["test"] == doc["cells"][3]["test"]
