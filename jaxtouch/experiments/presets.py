@@ -85,6 +85,10 @@ class ReproduceConfig:
     sensitivity: bool = True
     """Run the sensitivity table (`jaxtouch.experiments.sensitivity`: 3 vs 5 initial touches,
     sigma at 1 % and 2 % of each object's extent) on the active objects, at the active sizes."""
+    sensitivity_objects: tuple[str, ...] | None = None
+    """Objects of the sensitivity table; None: the active objects."""
+    sensitivity_policies: tuple[str, ...] | None = None
+    """Policies of the sensitivity table beside random; None: the preset's (the oracle included)."""
     robustness: bool = True
     """Run the scene-robustness experiment (`jaxtouch.experiments.robustness`: the held-out scene
     family and the grid symmetries, at the estimation sizes) on every object with a held-out set."""
@@ -104,7 +108,7 @@ class ReproduceConfig:
     def __post_init__(self):
         if self.data not in ("shipped", "synthetic"):
             raise UnknownNameError(f"preset data must be 'shipped' or 'synthetic', got {self.data!r}")
-        unknown = sorted(set(self.policies) - set(ALL_POLICIES))
+        unknown = sorted((set(self.policies) | set(self.sensitivity_policies or ())) - set(ALL_POLICIES))
         if unknown:
             raise UnknownNameError(f"unknown policies {unknown}; known: {', '.join(ALL_POLICIES)}")
         if "random" not in self.policies:
@@ -147,7 +151,10 @@ def quick() -> ReproduceConfig:
     Expected result: every section of the report filled. Estimation numbers over 30
     configurations x 3 seeds; cheap policies over 15 configurations x 2 seeds; the oracle
     over 3 configurations x 2 seeds and, to fit a CPU, scoring 32 random candidates per step
-    (a lower bound on the full oracle, flagged in the report). The vision experiment uses the
+    over one noise draw instead of 4 (a lower bound on the full oracle, flagged in the report;
+    docs/active.md measures what D = 1 loses). The sensitivity table: cloth's
+    random, GP and learned policies (the oracle's 4 regimes would take about 13 minutes more on
+    the CPU; the paper preset runs it on every object). The vision experiment uses the
     shipped `checkpoints/cloth/vision` (256 depth points per frame) and the cached renders
     `data/cloth_vision.npz`, at the same sizes. Runtime on the 2-core CPU: see the README.
     """
@@ -155,6 +162,7 @@ def quick() -> ReproduceConfig:
         name="quick", data="shipped", train=False,
         estimation_seeds=3, estimation_configs=30,
         active_seeds=2, active_configs=15, oracle_seeds=2, oracle_configs=3, oracle_sampled_candidates=32,
+        oracle_draws=1, sensitivity_objects=("cloth",), sensitivity_policies=("random", "gp", "learned"),
     )
 
 

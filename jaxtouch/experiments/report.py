@@ -53,11 +53,21 @@ def _claim_block(claim: verdict.Claim) -> str:
 
 
 def _oracle_note(doc: dict | None) -> list[str]:
-    k = (doc or {}).get("oracle_candidates_per_step")
-    if not k:
+    """What a CPU preset's oracle leaves out (sampled candidates, fewer noise draws), or nothing."""
+    from jaxtouch.active.oracle import DEFAULT_DRAWS
+
+    doc = doc or {}
+    k = doc.get("oracle_candidates_per_step")
+    d = (doc.get("oracle") or {}).get("draws")
+    cuts = []
+    if k:
+        cuts.append(f"scores {k} random untouched candidates per step instead of all")
+    if d is not None and d != DEFAULT_DRAWS:
+        cuts.append(f"expects over {d} noise draw{'s' if d != 1 else ''} instead of {DEFAULT_DRAWS}")
+    if not cuts:
         return []
-    return [f"Oracle of this preset: scores {k} random untouched candidates per step instead of all "
-            f"(a CPU-sized lower bound on the full EER oracle's gain; the paper preset scores all).", ""]
+    return [f"Oracle of this preset: {' and '.join(cuts)} (a CPU-sized lower bound on the full EER oracle's "
+            f"gain; the paper preset scores all candidates over {DEFAULT_DRAWS} draws).", ""]
 
 
 def _mm(stat: dict | None) -> str:

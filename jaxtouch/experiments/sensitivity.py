@@ -123,10 +123,12 @@ def _run(name, policy, est, vertices, keys, budget, initial, sigma, chunk, cache
 
 
 def run_sensitivity(assets, objects=None, regimes=REGIMES):
-    """The sensitivity grid on `objects` (default: the preset's active objects); (payload, csv rows)."""
+    """The sensitivity grid on `objects` (default: the preset's sensitivity objects, else its
+    active objects) with the preset's sensitivity policies (else its policies); (payload, csv rows)."""
     cfg = assets.config
-    objects = tuple(objects or cfg.active_objects)
-    names = ["random"] + [p for p in POLICIES if p in cfg.policies and p != "random"]
+    objects = tuple(objects or cfg.sensitivity_objects or cfg.active_objects)
+    chosen = cfg.policies if cfg.sensitivity_policies is None else cfg.sensitivity_policies
+    names = ["random"] + [p for p in POLICIES if p in chosen and p != "random"]
     payload = {"policy_names": names, "regimes": [dataclasses.asdict(r) | {"name": r.name} for r in regimes],
                "seed_meaning": SEED_MEANING, "objects": {}}
     rows = []

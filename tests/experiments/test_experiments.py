@@ -343,3 +343,14 @@ def test_chunk_provenance_names_every_machine_and_sums_seconds(tmp_path):
                                       "policies": {"oracle": {"rollouts": made}}}})
     assert rows == [["active_cloth", "paper", "cpu host", "4"],
                     ["active_cloth: oracle rollouts", "paper", "cpu host; gpu host; not recorded", "4"]]
+
+
+def test_the_report_says_what_a_cpu_presets_oracle_leaves_out():
+    from jaxtouch.active.oracle import DEFAULT_DRAWS
+    from jaxtouch.experiments.report import _oracle_note
+
+    assert _oracle_note(None) == [] and _oracle_note({"oracle": {"draws": DEFAULT_DRAWS}}) == []
+    both = _oracle_note({"oracle_candidates_per_step": 32, "oracle": {"draws": 1}})[0]
+    assert "scores 32 random untouched candidates" in both and "over 1 noise draw instead of" in both
+    assert "noise draw" not in _oracle_note({"oracle_candidates_per_step": 32})[0]
+    assert "expects over 2 noise draws" in _oracle_note({"oracle": {"draws": 2}})[0]

@@ -59,3 +59,14 @@ def test_sensitivity_grid_is_paired_and_rendered(tiny):
     assert "### rope" in section and "5 initial, sigma 2%" in section and "oracle" in section
     assert "Not run" in report.render({}).split("## Sensitivity")[1].split("\n## ")[0]
     assert json.loads((out / "sensitivity.json").read_text())["preset"] == "sens-tiny"
+
+
+def test_the_preset_names_the_sensitivity_objects_and_policies(tmp_path):
+    config = ReproduceConfig(name="sens-pick", data="shipped", train=False, active_objects=("cloth", "rope"),
+                             policies=("random", "oracle"), sensitivity_objects=("rope",),
+                             sensitivity_policies=("random",), active_configs=1, active_seeds=1, batch_size=1)
+    payload, _ = sensitivity.run_sensitivity(Assets(config, tmp_path, log=lambda line: None),
+                                             regimes=(sensitivity.Regime(3, 0.02),))
+    assert list(payload["objects"]) == ["rope"] and payload["policy_names"] == ["random"]
+    with pytest.raises(JaxtouchError, match="unknown policies"):
+        ReproduceConfig(name="sens-bad", sensitivity_policies=("psychic",))
