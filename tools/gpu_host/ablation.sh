@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU stage: what symmetry augmentation and the scene families each buy, for the cloth
 # (experiments/augmentation_ablation.py at the default training settings: four 5-member
-# ensembles of 2,500 steps, each scored on both test splits under every grid symmetry). Needs
+# ensembles of 2,500 steps, each scored on both test splits and the held-out edge family under
+# every grid symmetry). Needs
 # the shipped assets (SLIM_DIRS="results/paper" slim_tree.sh on) and the drop-only cloth it
 # replaced, carried as .aug/cloth_drop_only.npz:
 #   mkdir -p .aug && git show a1ebd68:jaxtouch/assets/data/cloth.npz > .aug/cloth_drop_only.npz
