@@ -1,10 +1,17 @@
 import os
+import signal
 import sys
 from pathlib import Path
 
 # Tests live in one folder per subpackage (tests/core, tests/sim, ...); their shared helpers
 # (robot_models.py) sit here.
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+# A suite started in the background of a shell without job control (`nohup ... &`, some CI
+# runners) inherits SIGINT ignored, and every process it starts would too: the interrupt tests
+# need Ctrl-C to arrive. A Python handler (unlike SIG_IGN) is reset to the default at exec.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # Tests run on the CPU with the default float32; a GPU, if present, is not used.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
