@@ -1,9 +1,7 @@
 """experiments/augmentation_ablation.py: its summary against hand-made rows, the 2 x 2 it scores
 from existing checkpoints, and its errors."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import jax
 import pytest
@@ -14,13 +12,11 @@ from jaxtouch.estimator import train
 from jaxtouch.estimator.ensemble import Ensemble
 from jaxtouch.estimator.model import ModelConfig
 
+from experiment_scripts import load_experiment
+
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "augmentation_ablation", Path(__file__).parents[2] / "experiments" / "augmentation_ablation.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("augmentation_ablation")
 
 
 def test_summary_reads_the_labelled_row_the_mean_and_idw():

@@ -67,16 +67,13 @@ def test_a_split_run_assembles_the_same_result(tiny_run, tmp_path):
     """experiments/split_rollouts.py rolls out some policies into the chunk caches (the oracle on
     one machine); the plain part then assembles the result from them (the cheap policies on
     another): the same numbers as the run in one piece, the cached rollouts not recomputed."""
-    import importlib.util
     import shutil
-    from pathlib import Path
+
+    from experiment_scripts import load_experiment
 
     out, _, _ = tiny_run
     shutil.copytree(out / "checkpoints", tmp_path / "checkpoints")
-    spec = importlib.util.spec_from_file_location(
-        "split_rollouts", Path(__file__).parents[2] / "experiments" / "split_rollouts.py")
-    split = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(split)
+    split = load_experiment("split_rollouts")
     assert split.main(["--preset", "tiny", "--out", str(tmp_path), "active:rope:oracle+learned"]) == 0
     assert {p.name.split("-")[2] for p in (tmp_path / ".partial").iterdir()} == {"oracle", "learned"}
     assert split.main(["--preset", "tiny", "--out", str(tmp_path), "active:rope:nonsense"]) == 2

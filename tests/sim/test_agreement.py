@@ -2,9 +2,7 @@
 independent formulas and loops, and the script's answers and errors."""
 
 import dataclasses
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,13 +11,11 @@ from jaxtouch.core import data
 from jaxtouch.core.errors import JaxtouchError
 from jaxtouch.sim import agreement
 
+from experiment_scripts import load_experiment
+
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "backend_agreement", Path(__file__).parents[2] / "experiments" / "backend_agreement.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("backend_agreement")
 
 
 def test_ks_statistic_is_the_largest_cdf_gap_and_p_the_theta_series():
