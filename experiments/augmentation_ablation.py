@@ -87,20 +87,22 @@ def main(argv=None) -> int:
     from jaxtouch.experiments.symmetry import symmetry_report
 
     try:
+        from jaxtouch.core.assets import dataset_file
+
         sets = {"drop-only": (args.old_data, data.load(args.old_data)),
                 "families": (args.data or args.object, data.load(args.data or args.object))}
-        tests = dict(sets)
-        if args.held_out != "none":
-            from jaxtouch.core.assets import dataset_file
-
-            held = args.held_out or dataset_file(args.object, "edge")
-            if args.held_out or Path(held).is_file():
-                held_ds = data.load(held)
-                # Every configuration of a held-out family: none of them was trained on.
-                tests["held-out"] = (str(held), held_ds)
-        for name, (path, ds) in tests.items():
-            if ds.object != args.object:
+        held = None if args.held_out == "none" else args.held_out
+        if args.held_out is None and dataset_file(args.object, "edge").is_file():
+            held = dataset_file(args.object, "edge")     # the shipped held-out family
+        held_ds = None if held is None else data.load(held)
+        for path, ds in [*sets.values(), (held, held_ds)]:
+            if ds is not None and ds.object != args.object:
                 raise JaxtouchError(f"{path} holds {ds.object} configurations, not {args.object}")
+        # The configurations each model is scored on: both test splits, and every configuration of
+        # the held-out family (none of them was trained on).
+        tests = {name: (str(path), ds.test.positions[: args.configs]) for name, (path, ds) in sets.items()}
+        if held_ds is not None:
+            tests["held-out"] = (str(held), held_ds.positions[: args.configs])
         spec = sets["families"][1].spec
         budget = args.budget or min(spec.budgets)
         if not 1 <= budget <= spec.n_vertices:
@@ -118,8 +120,7 @@ def main(argv=None) -> int:
                           out, progress=False, data_source=str(path))
                 est = jaxtouch.load(out)
                 test = {}
-                for test_name, (_, test_ds) in tests.items():
-                    x = (test_ds.positions if test_name == "held-out" else test_ds.test.positions)[: args.configs]
+                for test_name, (_, x) in tests.items():
                     test[test_name] = summarise(symmetry_report(est, power, x, jax.random.key(0), budget=budget,
                                                                 seeds=args.seeds))
                 cells.append({"data": data_name, "augment": augment, "checkpoint": str(out), "test": test})
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
     doc = {"object": args.object, "budget": budget, "configs": args.configs, "seeds": args.seeds,
            "idw_power": float(power), "device": jax.devices()[0].device_kind,
            "train": {"steps": args.steps, "members": args.members, "seed": 0},
-           "test_sets": {k: str(v[0]) for k, v in tests.items()},
+           "test_sets": {k: v[0] for k, v in tests.items()},
            "cells": cells}
     print(format_table(doc))
     if args.out:

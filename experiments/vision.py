@@ -44,8 +44,8 @@ def main(argv=None) -> int:
     parser.add_argument("--snapshot", default=None, metavar="DIR",
                         help="--train-policy: also write the policy of the rounds completed so far into DIR "
                              "after each round (a time-limited job keeps them)")
-    parser.add_argument("--state", default=None, metavar="FILE.npz",
-                        help="--train-policy: keep the whole training state in FILE after each round and resume "
+    parser.add_argument("--state", default=None, metavar="DIR",
+                        help="--train-policy: keep the whole training state in DIR after each round and resume "
                              "from it when it exists (a schedule longer than one job is finished by rerunning)")
     args = parser.parse_args(argv)
 

@@ -417,11 +417,11 @@ def train(
         e.g. to snapshot the policy so far (time-limited jobs keep the completed rounds).
       extras, belief_for: a belief (and error weights) per configuration, as in `collect`;
         `belief_for(belief_params, extra, key)` here, so the parameters stay a jit argument.
-      state: a file (.npz) that holds the whole training state after each round (network,
-        Adam state, the buffer so far, history), written atomically. If it exists, training
-        resumes after its last round, and ends as an uncut run with the same arguments
-        would (the round keys are fixed by `key`); a state written by other arguments is
-        refused. For jobs longer than one time-limited call.
+      state: a checkpoint directory that holds the whole training state after each round
+        (network, Adam state, the buffer so far, history), written atomically. If it exists,
+        training resumes after its last round, and ends as an uncut run with the same
+        arguments would (the round keys are fixed by `key`); a state written by other
+        arguments is refused. For jobs longer than one time-limited call.
 
     Returns:
       (params, history): history is a dict of per-step losses (`loss`, `mse`, `rank`,
@@ -466,9 +466,9 @@ def train(
     )
     history: dict[str, list] = {"loss": [], "mse": [], "rank": [], "collection_final_error": [], "seconds": []}
     filled = start = 0
-    fingerprint = _state_fingerprint(spec, config, train_config, train_vertices, key, extras)
-    if state is not None and Path(state).is_file():
-        start, filled, params, opt_state, buffer, history = _load_state(state, fingerprint, params, opt_state, buffer)
+    identity = None if state is None else _state_identity(spec, config, train_config, train_vertices, key, extras)
+    if state is not None and Path(state).exists():
+        start, filled, params, opt_state, buffer, history = _load_state(state, identity, params, opt_state, buffer)
         if log is not None:
             log(f"resumed after round {start}/{train_config.rounds} from {state} ({filled} states)")
     for r in range(start, train_config.rounds):
@@ -500,62 +500,59 @@ def train(
                 f"{history['seconds'][-1]:.1f}s"
             )
         if state is not None:
-            _save_state(state, fingerprint, r + 1, filled, params, opt_state, buffer, history)
+            _save_state(state, identity, r + 1, filled, params, opt_state, buffer, history)
         if on_round is not None:
             on_round(r + 1, params, history)
     return params, history
 
 
-def _state_fingerprint(spec, config, train_config, train_vertices, key, extras) -> str:
-    """What a saved training state must have been made with to be resumed: the object, both
-    configs, the training configurations, the key and the extras."""
+_BUFFER_FIELDS = ("features", "targets", "valid")
+
+
+def _state_identity(spec, config, train_config, train_vertices, key, extras) -> dict:
+    """What a saved training state must have been made with to be resumed."""
     import hashlib
-    import json
 
-    h = hashlib.sha256(json.dumps([spec.name, dataclasses.asdict(config), dataclasses.asdict(train_config)],
-                                  sort_keys=True, default=str).encode())
-    for leaf in [train_vertices, jax.random.key_data(key), *jax.tree.leaves(extras)]:
+    h = hashlib.sha256()
+    for leaf in [train_vertices, *jax.tree.leaves(extras)]:
         h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
-    return h.hexdigest()
+    return {"object": spec.name, "config": dataclasses.asdict(config),
+            "train_config": dataclasses.asdict(train_config),
+            "key": np.asarray(jax.random.key_data(key)).tolist(), "data_sha256": h.hexdigest()}
 
 
-def _save_state(path, fingerprint, rounds_done, filled, params, opt_state, buffer, history) -> None:
-    import json
-
-    from jaxtouch.core.fileio import atomic_path
-
-    arrays = {f"params_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(params))}
-    arrays |= {f"opt_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(opt_state))}
-    arrays |= {f"buffer_{name}": np.asarray(getattr(buffer, name)[:filled]) for name in ("features", "targets", "valid")}
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, fingerprint=np.asarray(fingerprint), rounds_done=np.asarray(rounds_done),
-                     filled=np.asarray(filled), history=np.asarray(json.dumps(history)), **arrays)
+def _save_state(path, identity, rounds_done, filled, params, opt_state, buffer, history) -> None:
+    """The whole training state after a round, as one checkpoint directory (written atomically)."""
+    collected = {name: getattr(buffer, name)[:filled] for name in _BUFFER_FIELDS}
+    checkpoint.save(path, jax.device_get(params),
+                    {"kind": "acquisition_training_state", **identity, "rounds_done": rounds_done,
+                     "filled": filled, "history": history},
+                    items={"opt_state": jax.device_get(opt_state), "buffer": jax.device_get(collected)})
 
 
-def _load_state(path, fingerprint, params, opt_state, buffer):
-    """(rounds done, states filled, params, opt_state, buffer, history) from `_save_state`'s file,
-    into the structures of a fresh start."""
-    import json
-    import zipfile
-
+def _load_state(path, identity, params, opt_state, buffer):
+    """(rounds done, states filled, params, opt_state, buffer, history) from `_save_state`'s
+    directory, into the structures of a fresh start."""
     try:
-        with np.load(path) as z:
-            if str(z["fingerprint"]) != fingerprint:
-                raise StopIteration
-            filled = int(z["filled"])
-            leaves = [jnp.asarray(z[f"params_{i}"]) for i in range(len(jax.tree.leaves(params)))]
-            params = jax.tree.unflatten(jax.tree.structure(params), leaves)
-            leaves = [jnp.asarray(z[f"opt_{i}"]) for i in range(len(jax.tree.leaves(opt_state)))]
-            opt_state = jax.tree.unflatten(jax.tree.structure(opt_state), leaves)
-            buffer = Transitions(**{name: getattr(buffer, name).at[:filled].set(jnp.asarray(z[f"buffer_{name}"]))
-                                    for name in ("features", "targets", "valid")})
-            return int(z["rounds_done"]), filled, params, opt_state, buffer, json.loads(str(z["history"]))
-    except StopIteration:
-        raise ConfigError(f"{path}: a training state of other arguments (object, schedule, data or seed); "
-                          "delete it or name another --state") from None
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise CheckpointError(f"{path}: not a readable acquisition training state ({type(e).__name__}: {e})") from None
+        saved = checkpoint.read_config(path)
+        if saved.get("kind") != "acquisition_training_state":
+            raise CheckpointError(f"its config.json is of kind {saved.get('kind')!r}")
+        differs = checkpoint.first_difference(saved, identity)
+        if differs is None:
+            filled = int(saved["filled"])
+            params = checkpoint.restore(path, params)
+            opt_state = checkpoint.restore(path, opt_state, item="opt_state")
+            shapes = {name: jax.ShapeDtypeStruct((filled,) + getattr(buffer, name).shape[1:], getattr(buffer, name).dtype)
+                      for name in _BUFFER_FIELDS}
+            collected = checkpoint.restore(path, shapes, item="buffer")
+    except (CheckpointError, KeyError, TypeError, ValueError) as e:
+        why = str(e).removeprefix(f"{path}: ")
+        raise CheckpointError(f"{path}: not a readable acquisition training state ({why})") from None
+    if differs is not None:
+        raise ConfigError(f"{path}: a training state of other arguments (its {differs} differs); "
+                          "delete it or name another --state")
+    buffer = Transitions(**{name: getattr(buffer, name).at[:filled].set(collected[name]) for name in _BUFFER_FIELDS})
+    return int(saved["rounds_done"]), filled, params, opt_state, buffer, saved["history"]
 
 
 def save(path: str | os.PathLike, params, config: AcquisitionConfig, meta: dict | None = None, *,

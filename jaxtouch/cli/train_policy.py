@@ -8,7 +8,7 @@ oracle scores every candidate and the network regresses onto those scores. The
 checkpoint (config.json + orbax params/) is written atomically when training completes.
 With --snapshot DIR the policy of the rounds completed so far is also written (atomically)
 to DIR after every round, its config.json saying how many of the rounds it has seen: a job
-cut off by a time limit keeps a usable, honestly labelled policy. With --state FILE.npz the
+cut off by a time limit keeps a usable, honestly labelled policy. With --state DIR the
 whole training state (network, Adam state, collected states) is kept there after every round,
 and a rerun of the same command resumes after the last completed round: a schedule longer than
 one time-limited job is finished by running it again.
@@ -56,12 +56,12 @@ def register(subparsers) -> None:
     p.add_argument("--snapshot", type=Path, default=None,
                    help="also write the policy after every round to this directory (replaced each round)")
     p.add_argument("--state", type=Path, default=None,
-                   help="keep the whole training state in this .npz after every round and resume from it "
-                        "when it exists (same arguments)")
+                   help="keep the whole training state in this directory after every round and resume from "
+                        "it when it exists (same arguments)")
     p.add_argument("--no-augment-symmetry", action="store_true",
                    help="do not relabel collected configurations by random grid symmetries (on by default)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out checkpoint")
-    _args.declare_outputs(p, out=_args.DIRECTORY, snapshot=_args.DIRECTORY, state=(".npz",),
+    _args.declare_outputs(p, out=_args.DIRECTORY, snapshot=_args.DIRECTORY, state=_args.DIRECTORY,
                           flags={"configs_per_round": "--configs", "steps_per_round": "--steps"})
     p.set_defaults(func=run)
 

@@ -151,6 +151,15 @@ def read_config(path: str | os.PathLike) -> dict[str, Any]:
     return config
 
 
+def first_difference(saved: dict[str, Any], identity: dict[str, Any]) -> str | None:
+    """The first key of `identity` whose value differs (as JSON) in `saved`, a saved state's
+    config; None when the state was made by the same run and may be resumed."""
+    for key in identity:
+        if json.dumps(saved.get(key), sort_keys=True) != json.dumps(identity[key], sort_keys=True):
+            return key
+    return None
+
+
 def restore(path: str | os.PathLike, abstract_params, *, item: str = "params"):
     """Restore the pytree `item` of a checkpoint into the structure of `abstract_params`.
 

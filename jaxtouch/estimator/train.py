@@ -440,11 +440,11 @@ def _resume_or_init(work: Path, trainer: Trainer, root, identity: dict):
     if not work.exists():
         return trainer.init(init_key), [], 0.0
     saved = checkpoint.read_config(work)
-    for key in identity:
-        if json.dumps(saved.get(key), sort_keys=True) != json.dumps(identity[key], sort_keys=True):
-            raise CheckpointError(
-                f"{work} holds an interrupted run with a different {key}; rerun with the same settings "
-                f"to resume, or delete it to start over")
+    key = checkpoint.first_difference(saved, identity)
+    if key is not None:
+        raise CheckpointError(
+            f"{work} holds an interrupted run with a different {key}; rerun with the same settings "
+            f"to resume, or delete it to start over")
     abstract = jax.eval_shape(trainer.init, init_key)
     params = checkpoint.restore(work, abstract.params)
     opt_state = checkpoint.restore(work, abstract.opt_state, item="opt_state")

@@ -289,7 +289,7 @@ def train_vision_policy(assets, obj: str, vd: VisionData, vest, cfg: VisionExper
     oracle of the experiment's objective (occluded vertices by default, `oracle_objective`).
     Configurations without an occluded vertex are left out, as in the evaluation. With
     `snapshot` (a directory) the policy of the rounds completed so far is written there after
-    each round, atomically, with `rounds_completed` in its meta. With `state` (an .npz) the
+    each round, atomically, with `rounds_completed` in its meta. With `state` (a directory) the
     whole training state is kept there and a rerun resumes from it (`acquisition.train`).
     """
     import dataclasses as dc

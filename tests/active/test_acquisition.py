@@ -10,7 +10,7 @@ import pytest
 
 from jaxtouch.active import acquisition, oracle
 from jaxtouch.active.rollout import PolicyContext
-from jaxtouch.core import data
+from jaxtouch.core import checkpoint, data
 from jaxtouch.core.errors import CheckpointError, ConfigError
 from jaxtouch.core.metrics import mean_vertex_error
 from jaxtouch.core.objects import get_object
@@ -166,11 +166,10 @@ def test_a_cut_run_resumes_from_its_state_and_ends_as_an_uncut_run(rope, tmp_pat
     def cut_after_first(rounds_done, *_):
         if rounds_done == 1:
             raise _Cut
-    state = tmp_path / "state.npz"
+    state = tmp_path / "state"
     with pytest.raises(_Cut):
         run(state=state, on_round=cut_after_first)
-    with np.load(state) as z:
-        assert int(z["rounds_done"]) == 1
+    assert checkpoint.read_config(state)["rounds_done"] == 1
     lines = []
     resumed, resumed_history = run(state=state, log=lines.append)
     assert lines[0].startswith("resumed after round 1/3") and len(lines) == 3   # rounds 2 and 3 only
@@ -183,7 +182,7 @@ def test_a_cut_run_resumes_from_its_state_and_ends_as_an_uncut_run(rope, tmp_pat
     with pytest.raises(ConfigError, match="other arguments"):
         acquisition.train(spec, ensemble.belief, params, vertices, config, schedule, jax.random.key(5), log=None,
                           state=state)
-    bad = tmp_path / "bad.npz"
-    bad.write_bytes(b"not a zip")
+    bad = tmp_path / "bad"
+    bad.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable acquisition training state"):
         run(state=bad)

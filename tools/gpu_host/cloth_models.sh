@@ -63,7 +63,7 @@ wait $a $b $v
 job vision_policy "$C/vision_acquisition" python3 experiments/vision.py --preset "${VISION_PRESET:-protocol}" \
     --train-policy "$C/vision_acquisition" --policy-preset "${VISION_POLICY_PRESET:-default}" \
     --oracle-batch-size "${VISION_ORACLE_BATCH:-16}" --rollout-batch-size 8 --snapshot "$C/vision_acquisition_partial" \
-    --state "$W/vision_policy_state.npz"
+    --state "$W/vision_policy_state"
 [[ -d $C/vision_acquisition || ! -d $C/vision_acquisition_partial ]] || {
   echo checkpoints/cloth/vision_acquisition_partial >> "$made"; pack; }
 for o in ${ACQ_OBJECTS:-}; do
