@@ -85,6 +85,68 @@ def _versions() -> dict:
     return out
 
 
+def _print_summary(record: dict) -> None:
+    """The side-by-side table of every object in `record`."""
+    print(f"\nsettled configurations/s on {record['machine']} ({record['device']}, {record['cpu_count']} cores), "
+          f"{record['date']}{' [SMOKE: not a measurement]' if record['smoke'] else ''}")
+    print(f"{'object':9s} {'MJX-warp warm':>22s} {'C all cores':>22s} {'C one core':>22s} {'MJX/C1':>8s} {'MJX/Call':>8s}")
+    for name, res in record["results"].items():
+        cells = []
+        for row in ("mjx_warm", "c_all_cores", "c_1core"):
+            r = res.get(row, {})
+            cells.append(f"{r['settled_per_s']:8.3f}/s ({r['settle_rate']:4.0%})" if "settled_per_s" in r else "-")
+        ratio = lambda k: f"{res[k]:8.3g}" if k in res else f"{'-':>8s}"  # noqa: E731
+        print(f"{name:9s} {cells[0]:>22s} {cells[1]:>22s} {cells[2]:>22s} "
+              f"{ratio('mjx_warm_over_c_1core')} {ratio('mjx_warm_over_c_all_cores')}")
+
+
+def _one_process_per_object(args, objects) -> None:
+    """Run each object in a process of its own and merge the records into `args.out`.
+
+    On an H100 with MuJoCo Warp 1.20.1, the soft body's first MJX-warp batch after the rope's,
+    in one process, failed in Warp's CUDA graph capture (CUDA error 901 while XLA unloaded the
+    previous program's modules): a fresh process per object keeps the models apart.
+    """
+    import subprocess
+    import sys
+
+    from jaxtouch.core.fileio import atomic_path
+
+    start = time.perf_counter()
+    record = None
+    for name in objects:
+        left = args.budget_s - (time.perf_counter() - start)
+        part = f"{args.out}.{name}.part"
+        cmd = [sys.executable, __file__, "--objects", name, "--out", part, "--budget-s", f"{left:.0f}",
+               "--workers", str(args.workers)]
+        for flag, value in (("--mjx-worlds", args.mjx_worlds), ("--c-worlds", args.c_worlds),
+                            ("--c1-worlds", args.c1_worlds)):
+            if value:
+                cmd += [flag, value]
+        if args.smoke:
+            cmd.append("--smoke")
+        rc = subprocess.run(cmd).returncode
+        if os.path.isfile(part):
+            with open(part) as f:
+                child = json.load(f)
+            os.remove(part)
+            if record is None:
+                record = dict(child, results={})
+            record["results"].update(child["results"])
+        if rc != 0:
+            print(f"{name}: its process exited {rc}; its finished rows are kept", flush=True)
+            if record is not None:
+                record["results"].setdefault(name, {})["error"] = f"process exited {rc}"
+        if record is not None:
+            with atomic_path(args.out) as tmp:
+                with open(tmp, "w") as f:
+                    json.dump(record, f, indent=2)
+    if record is None:
+        raise SystemExit("bench_settle: no object produced a record")
+    _print_summary(record)
+    print(f"wrote {args.out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--objects", default="cloth,rope,softbody")
@@ -96,6 +158,9 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true", help="a few chunks per world, 2 worlds: a CPU check of the script")
     parser.add_argument("--out", required=True, help="JSON record, rewritten after every row")
     args = parser.parse_args()
+    objects = [o for o in args.objects.split(",") if o]
+    if len(objects) > 1:
+        return _one_process_per_object(args, objects)
     start = time.perf_counter()
 
     import jax
@@ -128,7 +193,7 @@ def main() -> None:
         return args.budget_s - (time.perf_counter() - start)
 
     save()
-    for name in args.objects.split(","):
+    for name in objects:
         cfg = get_sim_config(name)
         if args.smoke:
             cfg = cfg.replace(crumple_time=4 * cfg.chunk_time, max_time=8 * cfg.chunk_time, settle_chunks=2,
@@ -181,17 +246,7 @@ def main() -> None:
                                   "c_only": int((~a & b).sum())}
         save()
 
-    print(f"\nsettled configurations/s on {record['machine']} ({record['device']}, {record['cpu_count']} cores), "
-          f"{record['date']}{' [SMOKE: not a measurement]' if args.smoke else ''}")
-    print(f"{'object':9s} {'MJX-warp warm':>22s} {'C all cores':>22s} {'C one core':>22s} {'MJX/C1':>8s} {'MJX/Call':>8s}")
-    for name, res in record["results"].items():
-        cells = []
-        for row in ("mjx_warm", "c_all_cores", "c_1core"):
-            r = res.get(row, {})
-            cells.append(f"{r['settled_per_s']:8.3f}/s ({r['settle_rate']:4.0%})" if "settled_per_s" in r else "-")
-        ratio = lambda k: f"{res[k]:8.3g}" if k in res else f"{'-':>8s}"  # noqa: E731
-        print(f"{name:9s} {cells[0]:>22s} {cells[1]:>22s} {cells[2]:>22s} "
-              f"{ratio('mjx_warm_over_c_1core')} {ratio('mjx_warm_over_c_all_cores')}")
+    _print_summary(record)
     print(f"wrote {args.out}")
 
 
