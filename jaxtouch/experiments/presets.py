@@ -89,6 +89,9 @@ class ReproduceConfig:
     """Objects of the sensitivity table; None: the active objects."""
     sensitivity_policies: tuple[str, ...] | None = None
     """Policies of the sensitivity table beside random; None: the preset's (the oracle included)."""
+    sensitivity_oracle_size: tuple[int, int] | None = None
+    """(configurations, seeds) of the oracle in each regime of the sensitivity table, a prefix of
+    the other policies' (so paired); None: the active experiment's oracle size (`policy_size`)."""
     robustness: bool = True
     """Run the scene-robustness experiment (`jaxtouch.experiments.robustness`: the held-out scene
     family and the grid symmetries, at the estimation sizes) on every object with a held-out set."""
@@ -174,7 +177,9 @@ def paper() -> ReproduceConfig:
     Machine: one GPU (H100); wall time measured and stated in the README.
     Expected result: Table I / ablation / soft body over the whole test split x 3 seeds;
     active sensing over the whole test split x 10 seeds for every deployable policy and x 3
-    seeds (the first 3 of those 10, so paired; 600 rollouts per object) for the exact oracle.
+    seeds (the first 3 of those 10, so paired; 600 rollouts per object) for the exact oracle;
+    the sensitivity table's oracle on the first 50 configurations x 2 seeds of each regime (its
+    four regimes at the full oracle size would be four more active experiments of GPU time).
     The paper asks for "up to 10 seeds" (and 3 for estimation); the oracle is an upper bound
     rather than a policy one deploys, and its rollouts are almost all of the run's GPU time
     (on an H200: cloth 6.6 rollouts/s, soft body 13/s, the vision oracle 1.8/s): at 10 seeds
@@ -185,7 +190,7 @@ def paper() -> ReproduceConfig:
         name="paper", data="shipped", train=True,
         estimation_seeds=3, estimation_configs=None,
         active_seeds=10, active_configs=None, oracle_seeds=3, oracle_configs=None,
-        batch_size=64, oracle_batch_size=8,
+        sensitivity_oracle_size=(50, 2), batch_size=64, oracle_batch_size=8,
     )
 
 

@@ -2,7 +2,8 @@
 
 Table II and the active-sensing sections run the paper's regime (the object's initial
 random touches, sigma = 0.02 m). This experiment reruns random, GP and learned (and the
-oracle on a prefix of the configurations and seeds, as the active experiment sizes it) on
+oracle on a prefix of the configurations and seeds: `sensitivity_oracle_size`, else as the
+active experiment sizes it) on
 each object of the preset with
 
 - 3 or 5 initial random touches before the policy chooses, and
@@ -156,6 +157,10 @@ def run_sensitivity(assets, objects=None, regimes=REGIMES):
             sizes = {}
             for name in names:
                 n_configs, seeds = cfg.policy_size(name)
+                if name == "oracle" and cfg.sensitivity_oracle_size is not None:
+                    cap_configs, cap_seeds = cfg.sensitivity_oracle_size
+                    n_configs = cap_configs if n_configs is None else min(n_configs, cap_configs)
+                    seeds = min(seeds, cap_seeds)
                 n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
                 chunk = cfg.oracle_batch_size if name == "oracle" else cfg.batch_size
                 stamp = _models_stamp(name, obj, est, assets)

@@ -27,8 +27,8 @@ def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("sensitivity")
     config = ReproduceConfig(name="sens-tiny", data="shipped", train=False, active_objects=("rope",),
                              policies=("random", "oracle"), active_configs=2, active_seeds=1,
-                             oracle_configs=1, oracle_seeds=1, oracle_sampled_candidates=4, oracle_draws=1,
-                             batch_size=2, oracle_batch_size=1)
+                             oracle_configs=2, oracle_seeds=1, sensitivity_oracle_size=(1, 1),
+                             oracle_sampled_candidates=4, oracle_draws=1, batch_size=2, oracle_batch_size=1)
     assets = Assets(config, out, log=lambda line: None)
     regimes = (sensitivity.Regime(3, 0.01), sensitivity.Regime(3, 0.02), sensitivity.Regime(5, 0.02))
     payload, rows = sensitivity.run_sensitivity(assets, regimes=regimes)
@@ -48,6 +48,7 @@ def test_sensitivity_grid_is_paired_and_rendered(tiny):
             assert (cell is None) == (k <= reg["initial"])
             if cell is not None:
                 assert cell["mean"] == 0.0
+        # The table's own oracle size caps the active experiment's (2 configurations here).
         assert reg["policies"]["oracle"]["n_configs"] == 1 and reg["policies"]["random"]["n_configs"] == 2
     # More noise, larger error for random at the same initial touches and keys of their own.
     low, high = rope["regimes"][0]["random_error"][-1]["mean"], rope["regimes"][1]["random_error"][-1]["mean"]
