@@ -6,6 +6,7 @@ STEP is one of
   train:PART          a training part of `jaxtouch reproduce --list` (e.g. train:acquisition-cloth)
   active:OBJ:P1+P2    roll out policies P1, P2 of active sensing on OBJ into DIR/.partial/
   vision:P1+P2        the same for the vision experiment ('vision:' alone trains its ensemble)
+  sensitivity:OBJ:P1+P2  the same for every regime of the sensitivity table on OBJ
 
 Rollouts go to the same chunk caches `jaxtouch reproduce` reads, so after the pieces (the
 exact oracles on a GPU, the cheap policies on a CPU) a plain `jaxtouch reproduce --preset paper
@@ -57,10 +58,17 @@ def main(argv=None) -> int:
             elif kind == "active":
                 obj, _, names = rest.partition(":")
                 active.run_active(assets, obj, rollouts_only=tuple(n for n in names.split("+") if n))
+            elif kind == "sensitivity":
+                from jaxtouch.experiments import sensitivity
+
+                obj, _, names = rest.partition(":")
+                sensitivity.run_sensitivity(assets, objects=(obj,),
+                                            rollouts_only=tuple(n for n in names.split("+") if n))
             elif kind == "vision":
                 vision.run_vision(assets, "cloth", rollouts_only=tuple(n for n in rest.split("+") if n))
             else:
-                raise JaxtouchError(f"unknown step {step!r}: train:PART, active:OBJ:P1+P2 or vision:P1+P2")
+                raise JaxtouchError(f"unknown step {step!r}: train:PART, active:OBJ:P1+P2, "
+                                    f"sensitivity:OBJ:P1+P2 or vision:P1+P2")
             log(f"step {step} finished in {time.time() - t0:.1f}s")
     except TimeLimitReached as e:
         log(f"time limit reached ({e}): stopped cleanly; rerun to continue")

@@ -123,13 +123,23 @@ def _run(name, policy, est, vertices, keys, budget, initial, sigma, chunk, cache
     return np.concatenate(out).reshape(seeds, b, budget)
 
 
-def run_sensitivity(assets, objects=None, regimes=REGIMES):
+def run_sensitivity(assets, objects=None, regimes=REGIMES, rollouts_only: tuple[str, ...] | None = None):
     """The sensitivity grid on `objects` (default: the preset's sensitivity objects, else its
-    active objects) with the preset's sensitivity policies (else its policies); (payload, csv rows)."""
+    active objects) with the preset's sensitivity policies (else its policies); (payload, csv rows).
+
+    `rollouts_only` (as in `jaxtouch.experiments.active.run_active`): roll out only these
+    policies into the run's chunk caches and return None, so a run split across machines (the
+    oracle on a GPU, the cheap policies on a CPU) assembles the table with a plain call.
+    """
     cfg = assets.config
     objects = tuple(objects or cfg.sensitivity_objects or cfg.active_objects)
     chosen = cfg.policies if cfg.sensitivity_policies is None else cfg.sensitivity_policies
     names = ["random"] + [p for p in POLICIES if p in chosen and p != "random"]
+    if rollouts_only is not None:
+        unknown = sorted(set(rollouts_only) - set(names))
+        if unknown:
+            raise JaxtouchError(f"sensitivity: policies {unknown} are not in the table's {', '.join(names)}")
+        names = [n for n in names if n in rollouts_only]
     payload = {"policy_names": names, "regimes": [dataclasses.asdict(r) | {"name": r.name} for r in regimes],
                "seed_meaning": SEED_MEANING, "objects": {}}
     rows = []
@@ -177,6 +187,8 @@ def run_sensitivity(assets, objects=None, regimes=REGIMES):
                                "seconds": round(time.perf_counter() - t0, 2), "rollouts": chunk_provenance(cache)}
                 assets.log(f"sensitivity/{obj} [{regime.name}] {name}: {n_configs} configs x {seeds} seeds, "
                            f"{time.perf_counter() - t0:.1f}s")
+            if rollouts_only is not None:
+                continue
             random = errors_by["random"]
             reduction = {}
             for name, errors in errors_by.items():
@@ -195,6 +207,8 @@ def run_sensitivity(assets, objects=None, regimes=REGIMES):
                 "random_error": [stat(random.mean(axis=1)[:, k - 1]) if k in budgets else None for k in spec.budgets],
             })
         payload["objects"][obj] = entry
+    if rollouts_only is not None:
+        return None
     return payload, rows
 
 

@@ -71,3 +71,31 @@ def test_the_preset_names_the_sensitivity_objects_and_policies(tmp_path):
     assert list(payload["objects"]) == ["rope"] and payload["policy_names"] == ["random"]
     with pytest.raises(JaxtouchError, match="unknown policies"):
         ReproduceConfig(name="sens-bad", sensitivity_policies=("psychic",))
+
+
+def test_a_split_sensitivity_run_assembles_the_same_table(tiny, tmp_path):
+    """The oracle's regimes rolled out alone (as on a GPU), the rest then assembled (as on a CPU):
+    the same table as the run in one piece, the cached rollouts not recomputed."""
+    out, payload, _ = tiny
+    config = ReproduceConfig(name="sens-tiny", data="shipped", train=False, active_objects=("rope",),
+                             policies=("random", "oracle"), active_configs=2, active_seeds=1,
+                             oracle_configs=2, oracle_seeds=1, sensitivity_oracle_size=(1, 1),
+                             oracle_sampled_candidates=4, oracle_draws=1, batch_size=2, oracle_batch_size=1)
+    regimes = (sensitivity.Regime(3, 0.01), sensitivity.Regime(3, 0.02), sensitivity.Regime(5, 0.02))
+    lines: list[str] = []
+    assets = Assets(config, tmp_path, log=lines.append)
+    assert sensitivity.run_sensitivity(assets, regimes=regimes, rollouts_only=("oracle",)) is None
+    assert {p.name.split("-")[5] for p in (tmp_path / ".partial").iterdir()} == {"oracle"}
+    with pytest.raises(JaxtouchError, match="not in the table"):
+        sensitivity.run_sensitivity(assets, regimes=regimes, rollouts_only=("psychic",))
+    chunks = {f: f.stat().st_mtime_ns for f in (tmp_path / ".partial").rglob("*.npz")}
+    assert chunks
+    split, _ = sensitivity.run_sensitivity(Assets(config, tmp_path, log=lambda line: None), regimes=regimes)
+    assert {f: f.stat().st_mtime_ns for f in chunks} == chunks          # read, not rewritten
+
+    def measured(doc):                                   # the payload less wall times and provenance
+        if isinstance(doc, dict):
+            return {k: measured(v) for k, v in doc.items() if k not in ("seconds", "rollouts")}
+        return [measured(v) for v in doc] if isinstance(doc, list) else doc
+
+    assert measured(split) == measured(payload)

@@ -16,7 +16,8 @@
 # RESUME=1 (a follow-up call on the machine the run is on, carrying a MuJoCo part in place of
 # .paper) exits 7 at once, starting nothing, where the machine went cold: carry .paper then.
 # STEPS="..." runs experiments/split_rollouts.py with those steps instead of reproduce (a run split
-# across machines: e.g. the exact oracles here, the cheap policies on a CPU).
+# across machines: e.g. the exact oracles here, the cheap policies on a CPU):
+#   STEPS="active:cloth:oracle active:softbody:oracle sensitivity:cloth:oracle vision:oracle"
 # (Any .gpu3 part carried too is staged by env.sh: see there.)
 MJX_OPTIONAL=1 source tools/gpu_host/env.sh
 R="$W/results"
