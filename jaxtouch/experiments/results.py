@@ -138,5 +138,6 @@ def machine() -> str:
     import jax
 
     device = jax.devices()[0]
-    return (f"{platform.node() or 'unknown host'}: {device.platform} {device.device_kind}, "
-            f"{os.cpu_count()} CPU cores, jax {jax.__version__}")
+    # A CPU device's kind is just "cpu": name the platform once ("CPU only"), a card by its kind.
+    what = "CPU only" if device.platform == "cpu" else f"{device.platform} {device.device_kind}"
+    return f"{platform.node() or 'unknown host'}: {what}, {os.cpu_count()} CPU cores, jax {jax.__version__}"

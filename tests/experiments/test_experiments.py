@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import functools
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -354,3 +355,15 @@ def test_the_report_says_what_a_cpu_presets_oracle_leaves_out():
     assert "scores 32 random untouched candidates" in both and "over 1 noise draw instead of" in both
     assert "noise draw" not in _oracle_note({"oracle_candidates_per_step": 32})[0]
     assert "expects over 2 noise draws" in _oracle_note({"oracle": {"draws": 2}})[0]
+
+
+def test_machine_names_the_host_the_device_and_the_cores(monkeypatch):
+    import platform
+
+    from jaxtouch.experiments import results
+
+    monkeypatch.setattr(platform, "node", lambda: "bench-host")
+    label = results.machine()
+    assert label.startswith("bench-host: ") and f"{os.cpu_count()} CPU cores" in label
+    if jax.devices()[0].platform == "cpu":
+        assert label.startswith("bench-host: CPU only, ") and "cpu cpu" not in label
