@@ -77,6 +77,11 @@ def test_a_split_run_assembles_the_same_result(tiny_run, tmp_path):
     assert split.main(["--preset", "tiny", "--out", str(tmp_path), "active:rope:oracle+learned"]) == 0
     assert {p.name.split("-")[2] for p in (tmp_path / ".partial").iterdir()} == {"oracle", "learned"}
     assert split.main(["--preset", "tiny", "--out", str(tmp_path), "active:rope:nonsense"]) == 2
+    # The sensitivity table's regimes split the same way (its oracle alone here: 4 regimes).
+    assert split.main(["--preset", "tiny", "--out", str(tmp_path), "sensitivity:rope:oracle"]) == 0
+    regimes = [p.name for p in (tmp_path / ".partial").iterdir() if "sensitivity_rope" in p.name]
+    assert len(regimes) == 4 and all("-oracle-" in name for name in regimes)
+    assert split.main(["--preset", "tiny", "--out", str(tmp_path), "sensitivity:rope:nonsense"]) == 2
     lines: list[str] = []
     reproduce(get_preset("tiny"), tmp_path, only=["active_rope"], log=lines.append)
     assert any("oracle done in 0.0s" in line for line in lines)
