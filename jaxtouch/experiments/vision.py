@@ -440,8 +440,6 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
     fn_kwargs = dict(vision_ensemble=vest.ensemble, touch_ensemble=touch_est.ensemble, spec=spec, budget=budget,
                      camera=cfg.camera, points=vest.points, objective=cfg.oracle_objective, sampled=sampled,
                      draws=draws)
-    policy_path, policy_kind = (vision_policy_path(assets, obj, vd, vest, cfg) if "learned" in cfg.policies
-                                else (None, None))
     columns = [k - initial for k in budgets]                     # record index of "after K touches"
 
     results: dict[str, dict[str, np.ndarray]] = {}
@@ -452,6 +450,10 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
         if unknown:
             raise JaxtouchError(f"vision/{obj}: policies {unknown} are not among {', '.join(names)}")
         names = [n for n in names if n in rollouts_only]
+    # Only a run that rolls the learned policy out needs it (and a preset that trains would train it
+    # here): a split run's cheap pieces go on without it.
+    policy_path, policy_kind = (vision_policy_path(assets, obj, vd, vest, cfg) if "learned" in names
+                                else (None, None))
     for name in names:
         n_configs, seeds = rc.policy_size("oracle" if name == "oracle" else "random")
         n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))

@@ -177,6 +177,9 @@ def test_experiment_end_to_end_tiny(tmp_path):
                     train.checkpoint_config(spec, mc, tc, {}))
     cfg = vexp.VisionExperimentConfig(camera=vision.CameraConfig(resolution=16), points=16,
                                       policies=("random", "learned", "oracle"), budgets=(4, 5))
+    # A split run's cheap piece does not need the learned policy, so a preset that trains does not train it there.
+    assert vexp.run_vision(store, "cloth", cfg, rollouts_only=("random", "touch_only")) is None
+    assert not (tmp_path / "checkpoints" / "cloth" / vexp.VISION_POLICY_DIR).exists()
     payload, rows = vexp.run_vision(store, "cloth", cfg)
     results.write_result(tmp_path, "vision", payload, rows, preset=rc.name)
     doc = json.loads((tmp_path / "vision.json").read_text())
