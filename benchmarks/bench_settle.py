@@ -85,6 +85,15 @@ def _versions() -> dict:
     return out
 
 
+def _write(record: dict, path: str) -> None:
+    """The JSON record, replaced atomically (a call stopped mid-row keeps the last one)."""
+    from jaxtouch.core.fileio import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "w") as f:
+            json.dump(record, f, indent=2)
+
+
 def _print_summary(record: dict) -> None:
     """The side-by-side table of every object in `record`."""
     print(f"\nsettled configurations/s on {record['machine']} ({record['device']}, {record['cpu_count']} cores), "
@@ -109,8 +118,6 @@ def _one_process_per_object(args, objects) -> None:
     """
     import subprocess
     import sys
-
-    from jaxtouch.core.fileio import atomic_path
 
     start = time.perf_counter()
     record = None
@@ -138,9 +145,7 @@ def _one_process_per_object(args, objects) -> None:
             if record is not None:
                 record["results"].setdefault(name, {})["error"] = f"process exited {rc}"
         if record is not None:
-            with atomic_path(args.out) as tmp:
-                with open(tmp, "w") as f:
-                    json.dump(record, f, indent=2)
+            _write(record, args.out)
     if record is None:
         raise SystemExit("bench_settle: no object produced a record")
     _print_summary(record)
@@ -165,7 +170,6 @@ def main() -> None:
 
     import jax
 
-    from jaxtouch.core.fileio import atomic_path
     from jaxtouch.sim import build_scene, get_sim_config, sample_worlds
     from jaxtouch.sim.backend_c import simulate_c
     from jaxtouch.sim.backend_mjx import MjxRunner
@@ -185,9 +189,7 @@ def main() -> None:
     }
 
     def save():
-        with atomic_path(args.out) as tmp:
-            with open(tmp, "w") as f:
-                json.dump(record, f, indent=2)
+        _write(record, args.out)
 
     def left() -> float:
         return args.budget_s - (time.perf_counter() - start)

@@ -21,6 +21,11 @@ import sys
 import time
 
 
+def policy_list(text: str) -> tuple[str, ...]:
+    """'P1+P2' -> ('P1', 'P2'); '' -> () (a step that rolls out nothing)."""
+    return tuple(n for n in text.split("+") if n)
+
+
 def main(argv=None) -> int:
     from jaxtouch.core.errors import JaxtouchError
     from jaxtouch.experiments import active, vision
@@ -57,15 +62,14 @@ def main(argv=None) -> int:
                           time_limit_s=None if deadline is None else deadline - time.time())
             elif kind == "active":
                 obj, _, names = rest.partition(":")
-                active.run_active(assets, obj, rollouts_only=tuple(n for n in names.split("+") if n))
+                active.run_active(assets, obj, rollouts_only=policy_list(names))
             elif kind == "sensitivity":
                 from jaxtouch.experiments import sensitivity
 
                 obj, _, names = rest.partition(":")
-                sensitivity.run_sensitivity(assets, objects=(obj,),
-                                            rollouts_only=tuple(n for n in names.split("+") if n))
+                sensitivity.run_sensitivity(assets, objects=(obj,), rollouts_only=policy_list(names))
             elif kind == "vision":
-                vision.run_vision(assets, "cloth", rollouts_only=tuple(n for n in rest.split("+") if n))
+                vision.run_vision(assets, "cloth", rollouts_only=policy_list(rest))
             else:
                 raise JaxtouchError(f"unknown step {step!r}: train:PART, active:OBJ:P1+P2, "
                                     f"sensitivity:OBJ:P1+P2 or vision:P1+P2")

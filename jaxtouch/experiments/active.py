@@ -238,6 +238,18 @@ def paired_reduction(errors: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return 100.0 * (ref - errors.mean(axis=1)) / ref
 
 
+def only_rollouts(names: list[str], rollouts_only: tuple[str, ...] | None, where: str, among: str) -> list[str]:
+    """The policies of `names` a split run's piece rolls out: all of them (`rollouts_only` None),
+    else those named; a name not in `names` is an UnknownNameError ('WHERE: policies [...] are
+    not AMONG a, b')."""
+    if rollouts_only is None:
+        return list(names)
+    unknown = sorted(set(rollouts_only) - set(names))
+    if unknown:
+        raise UnknownNameError(f"{where}: policies {unknown} are not {among} {', '.join(names)}")
+    return [n for n in names if n in rollouts_only]
+
+
 def run_active(assets, obj: str, rollouts_only: tuple[str, ...] | None = None
                ) -> tuple[dict, list[dict], dict[str, np.ndarray]] | None:
     """Active sensing on `obj`: every policy of the preset, paired with random.
@@ -267,12 +279,8 @@ def run_active(assets, obj: str, rollouts_only: tuple[str, ...] | None = None
     raw: dict[str, np.ndarray] = {"test_ids": ids, "thirds": thirds, "budgets": np.asarray(budgets)}
     policies_out: dict[str, Any] = {}
     errors_by_policy: dict[str, np.ndarray] = {}
-    names = ["random"] + [p for p in cfg.policies if p != "random"]
-    if rollouts_only is not None:
-        unknown = sorted(set(rollouts_only) - set(names))
-        if unknown:
-            raise UnknownNameError(f"active/{obj}: policies {unknown} are not in the preset's {', '.join(names)}")
-        names = [n for n in names if n in rollouts_only]
+    names = only_rollouts(["random"] + [p for p in cfg.policies if p != "random"], rollouts_only,
+                          f"active/{obj}", "in the preset's")
     for name in names:
         n_configs, seeds = cfg.policy_size(name)
         n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))

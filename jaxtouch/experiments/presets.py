@@ -117,13 +117,17 @@ class ReproduceConfig:
         if "random" not in self.policies:
             object.__setattr__(self, "policies", ("random",) + tuple(self.policies))
 
-    def policy_size(self, policy: str) -> tuple[int | None, int]:
-        """(configurations, seeds) a policy is evaluated on; the oracle gets its own budget."""
-        if policy == "oracle":
-            n = self.oracle_configs if self.active_configs is None else (
-                self.active_configs if self.oracle_configs is None else min(self.oracle_configs, self.active_configs))
-            return n, min(self.oracle_seeds, self.active_seeds)
-        return self.active_configs, self.active_seeds
+    def policy_size(self, policy: str, *, sensitivity: bool = False) -> tuple[int | None, int]:
+        """(configurations, seeds) a policy is evaluated on; the oracle gets its own budget, and in
+        the sensitivity table (`sensitivity=True`) at most `sensitivity_oracle_size`."""
+        if policy != "oracle":
+            return self.active_configs, self.active_seeds
+        caps = [n for n in (self.active_configs, self.oracle_configs) if n is not None]
+        seeds = min(self.oracle_seeds, self.active_seeds)
+        if sensitivity and self.sensitivity_oracle_size is not None:
+            caps.append(self.sensitivity_oracle_size[0])
+            seeds = min(seeds, self.sensitivity_oracle_size[1])
+        return (min(caps) if caps else None), seeds
 
 
 def tiny() -> ReproduceConfig:

@@ -38,6 +38,7 @@ from jaxtouch.experiments.active import (
     _models_stamp,
     chunk_provenance,
     make_policy,
+    only_rollouts,
     paired_reduction,
     resumed_rollouts,
     rollout_machine,
@@ -134,12 +135,8 @@ def run_sensitivity(assets, objects=None, regimes=REGIMES, rollouts_only: tuple[
     cfg = assets.config
     objects = tuple(objects or cfg.sensitivity_objects or cfg.active_objects)
     chosen = cfg.policies if cfg.sensitivity_policies is None else cfg.sensitivity_policies
-    names = ["random"] + [p for p in POLICIES if p in chosen and p != "random"]
-    if rollouts_only is not None:
-        unknown = sorted(set(rollouts_only) - set(names))
-        if unknown:
-            raise JaxtouchError(f"sensitivity: policies {unknown} are not in the table's {', '.join(names)}")
-        names = [n for n in names if n in rollouts_only]
+    names = only_rollouts(["random"] + [p for p in POLICIES if p in chosen and p != "random"], rollouts_only,
+                          "sensitivity", "in the table's")
     payload = {"policy_names": names, "regimes": [dataclasses.asdict(r) | {"name": r.name} for r in regimes],
                "seed_meaning": SEED_MEANING, "objects": {}}
     rows = []
@@ -166,11 +163,7 @@ def run_sensitivity(assets, objects=None, regimes=REGIMES, rollouts_only: tuple[
             errors_by = {}
             sizes = {}
             for name in names:
-                n_configs, seeds = cfg.policy_size(name)
-                if name == "oracle" and cfg.sensitivity_oracle_size is not None:
-                    cap_configs, cap_seeds = cfg.sensitivity_oracle_size
-                    n_configs = cap_configs if n_configs is None else min(n_configs, cap_configs)
-                    seeds = min(seeds, cap_seeds)
+                n_configs, seeds = cfg.policy_size(name, sensitivity=True)
                 n_configs = len(ids) if n_configs is None else min(n_configs, len(ids))
                 chunk = cfg.oracle_batch_size if name == "oracle" else cfg.batch_size
                 stamp = _models_stamp(name, obj, est, assets)

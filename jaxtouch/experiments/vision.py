@@ -64,6 +64,7 @@ from jaxtouch.experiments.active import (
     chunk_provenance,
     oracle_candidates_per_step,
     oracle_draws,
+    only_rollouts,
     resumed_rollouts,
     rollout_machine,
     save_raw,
@@ -444,12 +445,8 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
 
     results: dict[str, dict[str, np.ndarray]] = {}
     meta: dict[str, dict[str, Any]] = {}
-    names = ["random"] + [p for p in cfg.policies if p != "random"] + ["touch_only"]
-    if rollouts_only is not None:
-        unknown = sorted(set(rollouts_only) - set(names))
-        if unknown:
-            raise JaxtouchError(f"vision/{obj}: policies {unknown} are not among {', '.join(names)}")
-        names = [n for n in names if n in rollouts_only]
+    names = only_rollouts(["random"] + [p for p in cfg.policies if p != "random"] + ["touch_only"], rollouts_only,
+                          f"vision/{obj}", "among")
     # Only a run that rolls the learned policy out needs it (and a preset that trains would train it
     # here): a split run's cheap pieces go on without it.
     policy_path, policy_kind = (vision_policy_path(assets, obj, vd, vest, cfg) if "learned" in names

@@ -22,16 +22,17 @@ def test_extent_is_the_median_largest_bounding_box_side():
         sensitivity.extent(np.zeros((0, 4, 3)))
 
 
+TINY = ReproduceConfig(name="sens-tiny", data="shipped", train=False, active_objects=("rope",),
+                       policies=("random", "oracle"), active_configs=2, active_seeds=1,
+                       oracle_configs=2, oracle_seeds=1, sensitivity_oracle_size=(1, 1),
+                       oracle_sampled_candidates=4, oracle_draws=1, batch_size=2, oracle_batch_size=1)
+TINY_REGIMES = (sensitivity.Regime(3, 0.01), sensitivity.Regime(3, 0.02), sensitivity.Regime(5, 0.02))
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("sensitivity")
-    config = ReproduceConfig(name="sens-tiny", data="shipped", train=False, active_objects=("rope",),
-                             policies=("random", "oracle"), active_configs=2, active_seeds=1,
-                             oracle_configs=2, oracle_seeds=1, sensitivity_oracle_size=(1, 1),
-                             oracle_sampled_candidates=4, oracle_draws=1, batch_size=2, oracle_batch_size=1)
-    assets = Assets(config, out, log=lambda line: None)
-    regimes = (sensitivity.Regime(3, 0.01), sensitivity.Regime(3, 0.02), sensitivity.Regime(5, 0.02))
-    payload, rows = sensitivity.run_sensitivity(assets, regimes=regimes)
+    payload, rows = sensitivity.run_sensitivity(Assets(TINY, out, log=lambda line: None), regimes=TINY_REGIMES)
     return out, payload, rows
 
 
@@ -77,13 +78,8 @@ def test_a_split_sensitivity_run_assembles_the_same_table(tiny, tmp_path):
     """The oracle's regimes rolled out alone (as on a GPU), the rest then assembled (as on a CPU):
     the same table as the run in one piece, the cached rollouts not recomputed."""
     out, payload, _ = tiny
-    config = ReproduceConfig(name="sens-tiny", data="shipped", train=False, active_objects=("rope",),
-                             policies=("random", "oracle"), active_configs=2, active_seeds=1,
-                             oracle_configs=2, oracle_seeds=1, sensitivity_oracle_size=(1, 1),
-                             oracle_sampled_candidates=4, oracle_draws=1, batch_size=2, oracle_batch_size=1)
-    regimes = (sensitivity.Regime(3, 0.01), sensitivity.Regime(3, 0.02), sensitivity.Regime(5, 0.02))
-    lines: list[str] = []
-    assets = Assets(config, tmp_path, log=lines.append)
+    config, regimes = TINY, TINY_REGIMES
+    assets = Assets(config, tmp_path, log=lambda line: None)
     assert sensitivity.run_sensitivity(assets, regimes=regimes, rollouts_only=("oracle",)) is None
     assert {p.name.split("-")[5] for p in (tmp_path / ".partial").iterdir()} == {"oracle"}
     with pytest.raises(JaxtouchError, match="not in the table"):
