@@ -111,6 +111,11 @@ class VisionExperimentConfig:
     """A test configuration is evaluated only with at least this many occluded vertices."""
     render_workers: int | None = None
     """Threads for the obstacle ray casts when rendering (None: all cores)."""
+    oracle_candidates: int | None = 16
+    """Candidates the vision oracle reconstructs at once (the smaller of this and the preset's
+    `oracle_candidates`; None: the preset's). Its memory grows with rollouts x candidates x noise
+    draws x members x (depth points + touches)^2: the preset's 200 at 8 rollouts and D = 4 asked
+    55 GiB at once of an H100. The scores do not depend on it."""
 
     def __post_init__(self):
         if self.oracle_objective not in OBJECTIVES:
@@ -120,6 +125,8 @@ class VisionExperimentConfig:
             raise JaxtouchError(f"unknown vision policies {unknown}; known: {', '.join(POLICIES)}")
         if "random" not in self.policies:
             object.__setattr__(self, "policies", ("random",) + tuple(self.policies))
+        if self.oracle_candidates is not None and self.oracle_candidates < 1:
+            raise JaxtouchError(f"oracle_candidates must be at least 1 (or None), got {self.oracle_candidates}")
 
 
 @flax.struct.dataclass
@@ -154,6 +161,13 @@ class WeightedOraclePolicy:
                                       n_draws=self.draws, sigma=truth.sigma, noise=truth.noise,
                                       batch_size=self.batch_size, candidates=candidates, weights=self.weights)
         return jnp.full((ctx.n_vertices,), -jnp.inf).at[candidates].set(-errors)
+
+
+def candidates_at_once(n_vertices: int, *caps: int | None) -> int | None:
+    """Candidates the oracle reconstructs at once: the smallest cap (None: no cap), or None (all
+    at once) where it is not below the vertex count."""
+    given = [c for c in caps if c is not None]
+    return min(given) if given and min(given) < n_vertices else None
 
 
 def _policy(name, weights, policy_params, acq_config, oracle_candidates, objective, sampled=None,
@@ -457,7 +471,7 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
         policy_params, acq_config = None, None
         if name == "learned":
             policy_params, acq_config, _ = acquisition.load(policy_path)
-        candidates = rc.oracle_candidates if spec.n_vertices > (rc.oracle_candidates or spec.n_vertices) else None
+        candidates = candidates_at_once(spec.n_vertices, rc.oracle_candidates, cfg.oracle_candidates)
         kwargs = {**fn_kwargs, "acq_config": acq_config, "oracle_candidates": candidates}
         chunk = rc.oracle_batch_size if name == "oracle" else rc.batch_size
         assets.log(f"vision/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from jaxtouch.core import data
+from jaxtouch.core.errors import JaxtouchError
 from jaxtouch.core.types import Touches
 from jaxtouch.estimator.model import ModelConfig
 from jaxtouch.vision import depth as vision
@@ -265,6 +266,12 @@ def test_weighted_oracle_matches_a_plain_loop_and_its_sampled_form():
     np.testing.assert_allclose(exact, loop, rtol=1e-5, atol=1e-7)
     batched = scores(vexp.WeightedOraclePolicy(weights=weights, batch_size=7), jax.random.key(4))
     np.testing.assert_allclose(batched, exact, rtol=1e-5, atol=1e-7)
+    # The experiment's cap on candidates at once (memory) and the preset's: the smaller wins.
+    assert vexp.candidates_at_once(400, 200, 16) == 16 and vexp.candidates_at_once(400, None, 16) == 16
+    assert vexp.candidates_at_once(400, 200, None) == 200 and vexp.candidates_at_once(40, 200, 50) is None
+    assert vexp.candidates_at_once(400, None, None) is None
+    with pytest.raises(JaxtouchError, match="oracle_candidates must be at least 1"):
+        vexp.VisionExperimentConfig(oracle_candidates=0)
 
     # The same step key: the candidate subset and the noise draws come from separate streams of it.
     sampled = scores(vexp.WeightedOraclePolicy(weights=weights, sampled=10), jax.random.key(4))

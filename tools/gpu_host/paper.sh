@@ -27,8 +27,7 @@ if [[ ${RESUME:-0} == 1 && ! -d "$R" ]] && ! compgen -G ".paper/paper_run.tgz.*"
   echo "RESUME=1 but no run on this machine ($R) and no .paper carried: carry [\".paper\", \".whl\"]" >&2
   exit 7
 fi
-# The vision oracle (a 28.6 GiB buffer per chunk) ran out of memory on an H100 under JAX's default
-# cap of 75 % of the card, after the earlier steps of the same call; alone under this cap it ran.
+# Room for the oracles' large buffers (JAX's default cap is 75 % of the card).
 export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-.95}
 if [[ ! -d "$R" ]] && compgen -G ".paper/paper_run.tgz.*" >/dev/null; then
   mkdir -p "$R" && cat .paper/paper_run.tgz.* | tar -xzf - -C "$R" || exit 3
