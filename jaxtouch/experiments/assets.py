@@ -245,6 +245,11 @@ class Assets:
             train_config = dataclasses.replace(train_config, oracle_batch_size=candidate_batch(spec.n_vertices, cfg.oracle_candidates))
         if getattr(cfg, "oracle_draws", None) is not None:
             train_config = dataclasses.replace(train_config, oracle_draws=int(cfg.oracle_draws))
+        sampled = getattr(cfg, "oracle_sampled_candidates", None)
+        if train_config.oracle_candidates is None and sampled is not None and sampled < spec.n_vertices:
+            # A preset whose oracle scores a random subset of candidates per step (a CPU preset)
+            # trains its acquisition on the same subset-scored targets.
+            train_config = dataclasses.replace(train_config, oracle_candidates=int(sampled))
         if train_config.rollout_batch_size is None:
             # Collection rollouts at once: each holds its oracle's candidate reconstructions.
             train_config = dataclasses.replace(train_config, rollout_batch_size=cfg.oracle_batch_size)

@@ -76,7 +76,8 @@ class ReproduceConfig:
     oracle_sampled_candidates: int | None = None
     """None: the exact EER oracle (every untouched vertex scored each step). A number: the
     oracle scores that many random untouched candidates per step, a cheaper lower bound
-    for CPU presets; the report says so wherever the oracle appears."""
+    for CPU presets; the report says so wherever the oracle appears. A preset that trains its
+    acquisition trains it on targets scored over the same number of random candidates."""
     oracle_candidates: int | None = 200
     """Candidate reconstructions the oracle runs at once (bounds memory); None: all N."""
     oracle_draws: int | None = None
@@ -135,8 +136,8 @@ def tiny() -> ReproduceConfig:
 
     Command: used by tests/test_reproduce.py (not a CLI preset of its own, but
     `jaxtouch reproduce --preset tiny --out /tmp/t` runs it too).
-    Runtime: about 4 to 7 minutes on a 2-core CPU (259 s inside the test suite, 412 s alone beside
-    a simulation run; almost all of it XLA compilation of the tiny programs).
+    Runtime: about 4 minutes on a 2-core CPU (227 s alone beside a rollout job, 2026-12-22; almost
+    all of it XLA compilation of the tiny programs).
     Expected result: a REPORT.md with every section filled; the numbers mean nothing
     (tiny models on synthetic shapes).
     """

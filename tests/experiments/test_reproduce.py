@@ -49,6 +49,10 @@ def test_tiny_preset_writes_a_full_report(tiny_run):
     assert verdicts.count("not measured") == 1
     assert "| — |" not in text.split("## Vision available")[0]
     assert all(re.match(r"\[ *\d+\.\d+s\]", line) for line in lines)    # progress with elapsed time
+    # The preset's oracle scores a random subset of candidates, so its acquisitions' targets do too.
+    for obj in ("cloth", "softbody"):
+        meta = json.loads((out / "checkpoints" / obj / "acquisition" / "config.json").read_text())
+        assert meta["train_config"]["oracle_candidates"] == get_preset("tiny").oracle_sampled_candidates
 
 
 @pytest.mark.slow
