@@ -111,6 +111,14 @@ def _vision_errors(vd: dict) -> list[str]:
     return lines + [""]
 
 
+def _policy_seconds(entry: dict) -> float:
+    """Compute seconds of a policy's rollouts: the summed time of its cached chunks where they
+    recorded it (a run assembled from chunks, possibly made elsewhere, takes no time itself),
+    else the time the result recorded."""
+    made = (entry.get("rollouts") or {}).get("seconds")
+    return float(entry.get("seconds") or 0.0) if made is None else float(made)
+
+
 def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
     rows = []
     for name, doc in results.items():
@@ -221,7 +229,8 @@ def render(results: dict[str, dict | None], run_info: dict[str, Any] | None = No
     ac = results.get("active_cloth")
     out += ["## Table II: active sensing on cloth (% error reduction vs random)", "", tables.table2(ac), ""]
     if ac:
-        out += ["Evaluated on " + ", ".join(f"{p}: {d['n_configs']} configs x {d['seeds']} seeds ({d['seconds']:.0f}s)"
+        out += ["Evaluated on " + ", ".join(f"{p}: {d['n_configs']} configs x {d['seeds']} seeds "
+                                            f"({_policy_seconds(d):.0f} s of rollouts)"
                                             for p, d in ac["policies"].items()) + ".", ""]
     out += _oracle_note(ac)
     out += [_claim_block(c) for c in by_section.get("Table II", [])]

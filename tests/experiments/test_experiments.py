@@ -344,6 +344,12 @@ def test_chunk_provenance_names_every_machine_and_sums_seconds(tmp_path):
                                       "policies": {"oracle": {"rollouts": made}}}})
     assert rows == [["active_cloth", "paper", "cpu host", "4"],
                     ["active_cloth: oracle rollouts", "paper", "cpu host; gpu host; not recorded", "4"]]
+    # Table II's sizes line gives the chunks' compute time, not the assembly's.
+    from jaxtouch.experiments.report import _policy_seconds
+
+    assert _policy_seconds({"seconds": 0.1, "rollouts": made}) == 3.75
+    assert _policy_seconds({"seconds": 0.1, "rollouts": {"machines": [], "seconds": None}}) == 0.1
+    assert _policy_seconds({"seconds": 7.0}) == 7.0
 
 
 def test_the_report_says_what_a_cpu_presets_oracle_leaves_out():
