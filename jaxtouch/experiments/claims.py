@@ -99,8 +99,8 @@ def table1_claims(results: Results) -> list[Claim]:
 
 def margin_check(doc, obj: str, budgets) -> Check:
     """Table I's 'the margin against GPIS is as large as against IDW': at every budget the
-    estimator's reduction vs GPIS is at least its reduction vs IDW, i.e. IDW is no better than
-    the GPIS (its % reduction vs GPIS, `idw_vs_gpis`, is >= 0 within SPREAD_FACTOR std).
+    estimator's reduction vs GPIS is at least its reduction vs IDW, i.e. the GPIS is no better than
+    IDW (IDW's % error reduction vs GPIS, `idw_vs_gpis`, is >= 0 within SPREAD_FACTOR std).
     The paper's numbers pass at every budget (its GPIS is 1.04 to 1.87x its IDW's error)."""
     def at(k):
         s = estimation_stat(doc, obj, "idw_vs_gpis", k)
@@ -110,7 +110,7 @@ def margin_check(doc, obj: str, budgets) -> Check:
         tol = SPREAD_FACTOR * float(s.get("std") or 0.0) if len(s.get("per_seed", [])) > 1 else 0.0
         return float(s["mean"]) >= -tol
 
-    return Check(f"{obj}: the margin vs GPIS is as large as vs IDW at every budget (IDW no better than GPIS, "
+    return Check(f"{obj}: the margin vs GPIS is as large as vs IDW at every budget (GPIS no better than IDW, "
                  f"within {SPREAD_FACTOR:g} std)", all_of(at(k) for k in budgets))
 
 
