@@ -2,8 +2,9 @@
 
     python experiments/gp_variants.py --run results/paper --out results/gp_variants
 
-Our estimator beats our GP baseline ("GPIS") by far less than the paper's +67 to +78 %. This
-measures how much of that gap is the baseline's fit: on the run's own models, test split and
+Our estimator beats the GP over the grid (`gp_grid`; Table I's "GPIS" column before the
+implicit-surface GPIS) by far less than the paper's +67 to +78 % over its GPIS. This measures how
+much of that margin is the baseline's fit: on the run's own models, test split and
 Table I touch sets (the same key, so the `fitted` row reproduces the run's table1 exactly), it
 scores the estimator, IDW and the GP at its fitted hyperparameters, at the fit's starting point
 (amplitudes at the train spread, lengthscale 0.3), with every lengthscale 3x longer (smoother)
@@ -25,18 +26,30 @@ import numpy as np
 from jaxtouch.core.errors import JaxtouchError
 
 
-def variants(fitted, initial) -> dict:
-    """GP hyperparameter variants, by name."""
+def variants(fitted, initial, name: str = "gp_grid") -> dict:
+    """GP hyperparameter variants, by name (`name` and `name`_initial, _smooth3, _rough3, _shared)."""
     shared = dataclasses.replace(
         fitted, amplitude=jnp.full((3,), jnp.sqrt(jnp.mean(jnp.square(fitted.amplitude)))),
         lengthscale=jnp.full((3,), jnp.exp(jnp.mean(jnp.log(fitted.lengthscale)))))
     return {
-        "gpis": fitted,
-        "gpis_initial": initial,
-        "gpis_smooth3": dataclasses.replace(fitted, lengthscale=fitted.lengthscale * 3.0),
-        "gpis_rough3": dataclasses.replace(fitted, lengthscale=fitted.lengthscale / 3.0),
-        "gpis_shared": shared,
+        name: fitted,
+        f"{name}_initial": initial,
+        f"{name}_smooth3": dataclasses.replace(fitted, lengthscale=fitted.lengthscale * 3.0),
+        f"{name}_rough3": dataclasses.replace(fitted, lengthscale=fitted.lengthscale / 3.0),
+        f"{name}_shared": shared,
     }
+
+
+def grid_gp_name(run) -> str:
+    """The name the run's table1 gives the GP over the grid: `gp_grid` since Table I also has the
+    implicit-surface GPIS; `gpis` in a run made before it (where that column was this GP)."""
+    import json
+
+    path = Path(run) / "table1.json"
+    if not path.is_file():
+        return "gp_grid"
+    objects = json.loads(path.read_text()).get("objects") or {}
+    return "gp_grid" if any("gp_grid" in (o.get("error") or {}) for o in objects.values()) else "gpis"
 
 
 def main(argv=None) -> int:
@@ -57,14 +70,15 @@ def main(argv=None) -> int:
     try:
         config = get_preset(args.preset)
         assets = Assets(config, args.run, log=lambda line: print(line, flush=True))
-        payload = {"run": args.run, "machine": machine(), "objects": {}}
+        grid = grid_gp_name(args.run)
+        payload = {"run": args.run, "machine": machine(), "grid_gp": grid, "objects": {}}
         rows = []
         for obj in args.objects.split(","):
             t0 = time.perf_counter()
             dataset = assets.dataset(obj)
             spec = dataset.spec
             idw_power, fitted = assets.baselines(obj)
-            gps = variants(fitted, initial_params(dataset.train, fitted.kernel))
+            gps = variants(fitted, initial_params(dataset.train, fitted.kernel), grid)
             pairs = [estimation.estimator_method("estimator", assets.estimator(obj, "xattn")),
                      (estimation.Method("idw", functools.partial(estimation._idw, spec)), jnp.asarray(idw_power))]
             pairs += [(estimation.Method(name, functools.partial(estimation._gp_mean, spec)), p) for name, p in gps.items()]

@@ -74,12 +74,13 @@ def test_gp_variants_fitted_row_is_table1s_and_the_variants_are_what_they_say():
 
     variants = json.loads((ROOT / "gp_variants" / "gp_variants.json").read_text())
     table1 = json.loads((ROOT / "paper" / "table1.json").read_text())
+    g = variants.get("grid_gp", "gpis")               # the grid GP's name in the run's table1
     for obj in ("cloth", "rope"):
         ours, ref = variants["objects"][obj], table1["objects"][obj]
-        for method in ("estimator", "gpis", "idw"):
+        for method in ("estimator", g, "idw"):
             np.testing.assert_allclose([e["mean"] for e in ours["error"][method]],
                                        [e["mean"] for e in ref["error"][method]], atol=1e-6)
         hp = {n: np.asarray(h["lengthscale"]) for n, h in ours["hyperparameters"].items()}
-        np.testing.assert_allclose(hp["gpis_smooth3"], 3 * hp["gpis"], rtol=1e-6)
-        np.testing.assert_allclose(hp["gpis_rough3"], hp["gpis"] / 3, rtol=1e-6)
-        assert np.ptp(hp["gpis_shared"]) == 0 and np.allclose(hp["gpis_initial"], 0.3)
+        np.testing.assert_allclose(hp[f"{g}_smooth3"], 3 * hp[g], rtol=1e-6)
+        np.testing.assert_allclose(hp[f"{g}_rough3"], hp[g] / 3, rtol=1e-6)
+        assert np.ptp(hp[f"{g}_shared"]) == 0 and np.allclose(hp[f"{g}_initial"], 0.3)
