@@ -38,7 +38,7 @@ from jaxtouch.core.fileio import atomic_path
 from jaxtouch.core.objects import ObjectSpec
 from jaxtouch.experiments import results
 from jaxtouch.experiments.assets import TimeLimitReached
-from jaxtouch.experiments.configs import candidate_batch, severity_thirds, stable_id
+from jaxtouch.experiments.configs import candidate_batch, oracle_candidates_per_step, severity_thirds, stable_id
 from jaxtouch.experiments.results import mean_std, stat
 
 SEED_MEANING = ("evaluation seed: picks a rollout's initial random touches, the touch noise of every vertex and the "
@@ -73,12 +73,6 @@ class SampledOraclePolicy:
                                       n_draws=self.draws, sigma=ctx.truth.sigma, noise=ctx.truth.noise,
                                       candidates=picked)
         return jnp.full((ctx.n_vertices,), -jnp.inf).at[picked].set(-errors)
-
-
-def oracle_candidates_per_step(spec: ObjectSpec, config) -> int | None:
-    """Candidates the oracle scores per step under `config` (None: all untouched vertices)."""
-    k = config.oracle_sampled_candidates
-    return None if k is None or k >= spec.n_vertices - spec.max_budget else int(k)
 
 
 def _models_stamp(name: str, obj: str, est, assets) -> str:

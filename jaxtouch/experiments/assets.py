@@ -25,7 +25,7 @@ from jaxtouch.core.assets import display_path
 from jaxtouch.core.data import Dataset
 from jaxtouch.core.errors import CheckpointError
 from jaxtouch.core.objects import get_object
-from jaxtouch.experiments.configs import candidate_batch, evaluation_order, prefix
+from jaxtouch.experiments.configs import candidate_batch, evaluation_order, oracle_candidates_per_step, prefix
 from jaxtouch.experiments.presets import ReproduceConfig
 
 Log = Callable[[str], None]
@@ -245,11 +245,11 @@ class Assets:
             train_config = dataclasses.replace(train_config, oracle_batch_size=candidate_batch(spec.n_vertices, cfg.oracle_candidates))
         if getattr(cfg, "oracle_draws", None) is not None:
             train_config = dataclasses.replace(train_config, oracle_draws=int(cfg.oracle_draws))
-        sampled = getattr(cfg, "oracle_sampled_candidates", None)
-        if train_config.oracle_candidates is None and sampled is not None and sampled < spec.n_vertices:
+        sampled = oracle_candidates_per_step(spec, cfg)
+        if train_config.oracle_candidates is None and sampled is not None:
             # A preset whose oracle scores a random subset of candidates per step (a CPU preset)
             # trains its acquisition on the same subset-scored targets.
-            train_config = dataclasses.replace(train_config, oracle_candidates=int(sampled))
+            train_config = dataclasses.replace(train_config, oracle_candidates=sampled)
         if train_config.rollout_batch_size is None:
             # Collection rollouts at once: each holds its oracle's candidate reconstructions.
             train_config = dataclasses.replace(train_config, rollout_batch_size=cfg.oracle_batch_size)

@@ -62,12 +62,21 @@ def stable_id(name: str) -> int:
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
 
 
-def candidate_batch(n_vertices: int, limit: int | None) -> int | None:
-    """The largest divisor of N that is <= limit (None: all N at once).
+def candidate_batch(n_vertices: int, *limits: int | None) -> int | None:
+    """Candidates reconstructed at once: the largest divisor of N that is <= the smallest given
+    limit (None: no limit; all N at once where none is below N).
 
     A divisor, so `lax.map(..., batch_size)` has no remainder batch (its remainder path
     deadlocked XLA:CPU in jax 0.10 with LAPACK calls inside the mapped function).
     """
+    given = [limit for limit in limits if limit is not None]
+    limit = min(given) if given else None
     if limit is None or n_vertices <= limit:
         return None
     return max(d for d in range(1, limit + 1) if n_vertices % d == 0)
+
+
+def oracle_candidates_per_step(spec, config) -> int | None:
+    """Candidates the oracle scores per step under `config` (None: all untouched vertices)."""
+    k = config.oracle_sampled_candidates
+    return None if k is None or k >= spec.n_vertices - spec.max_budget else int(k)

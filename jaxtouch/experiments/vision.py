@@ -62,7 +62,6 @@ from jaxtouch.core.types import Touches
 from jaxtouch.experiments.active import (
     SampledOraclePolicy,
     chunk_provenance,
-    oracle_candidates_per_step,
     oracle_draws,
     only_rollouts,
     resumed_rollouts,
@@ -70,7 +69,7 @@ from jaxtouch.experiments.active import (
     save_raw,
 )
 from jaxtouch.experiments.assets import TimeLimitReached
-from jaxtouch.experiments.configs import stable_id
+from jaxtouch.experiments.configs import candidate_batch, oracle_candidates_per_step, stable_id
 from jaxtouch.experiments.results import stat
 from jaxtouch.vision.depth import (
     CameraConfig,
@@ -161,13 +160,6 @@ class WeightedOraclePolicy:
                                       n_draws=self.draws, sigma=truth.sigma, noise=truth.noise,
                                       batch_size=self.batch_size, candidates=candidates, weights=self.weights)
         return jnp.full((ctx.n_vertices,), -jnp.inf).at[candidates].set(-errors)
-
-
-def candidates_at_once(n_vertices: int, *caps: int | None) -> int | None:
-    """Candidates the oracle reconstructs at once: the smallest cap (None: no cap), or None (all
-    at once) where it is not below the vertex count."""
-    given = [c for c in caps if c is not None]
-    return min(given) if given and min(given) < n_vertices else None
 
 
 def _policy(name, weights, policy_params, acq_config, oracle_candidates, objective, sampled=None,
@@ -471,7 +463,7 @@ def run_vision(assets, obj: str = "cloth", config: VisionExperimentConfig | None
         policy_params, acq_config = None, None
         if name == "learned":
             policy_params, acq_config, _ = acquisition.load(policy_path)
-        candidates = candidates_at_once(spec.n_vertices, rc.oracle_candidates, cfg.oracle_candidates)
+        candidates = candidate_batch(spec.n_vertices, rc.oracle_candidates, cfg.oracle_candidates)
         kwargs = {**fn_kwargs, "acq_config": acq_config, "oracle_candidates": candidates}
         chunk = rc.oracle_batch_size if name == "oracle" else rc.batch_size
         assets.log(f"vision/{obj}: {name} on {n_configs} configs x {seeds} seeds, {budget} touches")

@@ -267,9 +267,11 @@ def test_weighted_oracle_matches_a_plain_loop_and_its_sampled_form():
     batched = scores(vexp.WeightedOraclePolicy(weights=weights, batch_size=7), jax.random.key(4))
     np.testing.assert_allclose(batched, exact, rtol=1e-5, atol=1e-7)
     # The experiment's cap on candidates at once (memory) and the preset's: the smaller wins.
-    assert vexp.candidates_at_once(400, 200, 16) == 16 and vexp.candidates_at_once(400, None, 16) == 16
-    assert vexp.candidates_at_once(400, 200, None) == 200 and vexp.candidates_at_once(40, 200, 50) is None
-    assert vexp.candidates_at_once(400, None, None) is None
+    from jaxtouch.experiments.configs import candidate_batch
+
+    assert candidate_batch(400, 200, 16) == 16 and candidate_batch(400, None, 16) == 16
+    assert candidate_batch(400, 200, None) == 200 and candidate_batch(40, 200, 50) is None
+    assert candidate_batch(400, None, None) is None
     with pytest.raises(JaxtouchError, match="oracle_candidates must be at least 1"):
         vexp.VisionExperimentConfig(oracle_candidates=0)
 
