@@ -18,6 +18,8 @@ import numpy as np
 
 from jaxtouch.core.fileio import atomic_path
 from jaxtouch.experiments import paper
+from jaxtouch.experiments.claims import gp_policy
+from jaxtouch.experiments.tables import OUR_POLICY_NAMES
 
 POLICY_COLORS = {"random": "0.5", "variance": "tab:orange", "gpis": "tab:green", "gp": "tab:olive",
                  "learned": "tab:blue", "oracle": "tab:red"}
@@ -105,12 +107,14 @@ def active_budget(docs: dict[str, dict | None], path: str | os.PathLike) -> Path
             k = np.arange(1, len(curve["mean"]) + 1)[start:]
             m, s = np.asarray(curve["mean"])[start:], np.asarray(curve["std"])[start:]
             info = doc["policies"][name]
-            ax.plot(k, m, color=POLICY_COLORS.get(name), label=f"{paper.POLICY_NAMES.get(name, name)} "
+            ax.plot(k, m, color=POLICY_COLORS.get(name), label=f"{OUR_POLICY_NAMES.get(name, name)} "
                                                                f"({info['n_configs']}x{info['seeds']})")
             ax.fill_between(k, m - s, m + s, color=POLICY_COLORS.get(name), alpha=0.2, lw=0)
         if obj == "cloth":
+            # The paper's points, coloured as our policy they are compared with (its GP: gp_policy).
             for name, values in paper.TABLE2.items():
-                ax.scatter(list(values), list(values.values()), color=POLICY_COLORS[name], marker="*", s=40,
+                ours = gp_policy(doc) if name == "gp" else name
+                ax.scatter(list(values), list(values.values()), color=POLICY_COLORS[ours], marker="*", s=40,
                            edgecolor="k", linewidth=0.4, zorder=5)
         for b in doc["budgets"]:
             ax.axvline(b, color="0.85", lw=0.6, zorder=0)

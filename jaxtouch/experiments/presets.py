@@ -161,7 +161,7 @@ def quick() -> ReproduceConfig:
     over 3 configurations x 2 seeds and, to fit a CPU, scoring 32 random candidates per step
     over one noise draw instead of 4 (a lower bound on the full oracle, flagged in the report;
     docs/active.md measures what D = 1 loses). The sensitivity table: cloth's
-    random, GP and learned policies (its oracle took about 225 s a regime at D = 4 on the 2-core
+    random, GP (GPIS variance and the grid GP's variance) and learned policies (its oracle took about 225 s a regime at D = 4 on the 2-core
     CPU, 4 regimes; the paper preset runs every policy on every object). The vision experiment uses the
     shipped `checkpoints/cloth/vision` (256 depth points per frame) and the cached renders
     `data/cloth_vision.npz`, at the same sizes. Runtime on the 2-core CPU: see the README.
@@ -170,7 +170,7 @@ def quick() -> ReproduceConfig:
         name="quick", data="shipped", train=False,
         estimation_seeds=3, estimation_configs=30,
         active_seeds=2, active_configs=15, oracle_seeds=2, oracle_configs=3, oracle_sampled_candidates=32,
-        oracle_draws=1, sensitivity_objects=("cloth",), sensitivity_policies=("random", "gp", "learned"),
+        oracle_draws=1, sensitivity_objects=("cloth",), sensitivity_policies=("random", "gpis", "gp", "learned"),
     )
 
 

@@ -1,7 +1,8 @@
 """Sensitivity of Table II's gains to the regime: the initial random touches and the touch noise.
 
 Table II and the active-sensing sections run the paper's regime (the object's initial
-random touches, sigma = 0.02 m). This experiment reruns random, GP and learned (and the
+random touches, sigma = 0.02 m). This experiment reruns random, the GP policies (Table II's
+GPIS variance after Yi 2016, and the GP over the grid's variance) and learned (and the
 oracle on a prefix of the configurations and seeds: `sensitivity_oracle_size`, else as the
 active experiment sizes it) on
 each object of the preset with
@@ -48,7 +49,7 @@ from jaxtouch.experiments.assets import TimeLimitReached
 from jaxtouch.experiments.configs import candidate_batch, stable_id
 from jaxtouch.experiments.results import stat
 
-POLICIES = ("random", "gp", "learned", "oracle")
+POLICIES = ("random", "gpis", "gp", "learned", "oracle")
 """Policies of the table (those of the preset among them); random is the reference."""
 SEED_MEANING = ("evaluation seed: picks a rollout's initial random touches, the touch noise and the random policy's "
                 "choices in one regime; the same for every policy of the regime (paired). Models are trained once.")
@@ -207,7 +208,7 @@ def run_sensitivity(assets, objects=None, regimes=REGIMES, rollouts_only: tuple[
 
 def table(doc: dict | None) -> str:
     """Markdown: per object, one row per (regime, K) with random's error and every policy's % reduction."""
-    from jaxtouch.experiments import paper, tables
+    from jaxtouch.experiments import tables
 
     if not doc:
         return ("Not run in this reproduction: `sensitivity.json` is written by `jaxtouch reproduce --only "
@@ -215,7 +216,7 @@ def table(doc: dict | None) -> str:
     policies = [p for p in doc["policy_names"] if p != "random"]
     out = []
     for obj, entry in doc["objects"].items():
-        header = ["regime", "sigma (mm)", "K", "random error (mm)"] + [paper.POLICY_NAMES.get(p, p) for p in policies]
+        header = ["regime", "sigma (mm)", "K", "random error (mm)"] + [tables.OUR_POLICY_NAMES.get(p, p) for p in policies]
         rows = []
         for reg in entry["regimes"]:
             for j, k in enumerate(entry["budgets"]):

@@ -63,6 +63,22 @@ def test_sensitivity_grid_is_paired_and_rendered(tiny):
     assert json.loads((out / "sensitivity.json").read_text())["preset"] == "sens-tiny"
 
 
+def test_the_table_names_each_gp_policy_as_table_ii_does(tiny):
+    # 'gpis' is Table II's GP (the GPIS variance, after Yi 2016); 'gp' the GP over the grid's variance.
+    import copy
+
+    _, payload, _ = tiny
+    doc = copy.deepcopy(payload)
+    doc["policy_names"] = ["random", "gpis", "gp", "oracle"]
+    for reg in doc["objects"]["rope"]["regimes"]:
+        for name in ("gpis", "gp"):
+            reg["reduction_vs_random"][name] = reg["reduction_vs_random"]["oracle"]
+            reg["policies"][name] = reg["policies"]["random"]
+    header = next(line for line in sensitivity.table(doc).splitlines() if line.startswith("| regime"))
+    assert header.split(" | ")[4:] == ["GPIS variance (Yi 2016)", "GP over the grid (variance)", "oracle |"]
+    assert sensitivity.POLICIES[:3] == ("random", "gpis", "gp")
+
+
 def test_the_preset_names_the_sensitivity_objects_and_policies(tmp_path):
     config = ReproduceConfig(name="sens-pick", data="shipped", train=False, active_objects=("cloth", "rope"),
                              policies=("random", "oracle"), sensitivity_objects=("rope",),
