@@ -14,8 +14,9 @@ case ${1:-} in
          git rm -r -q --cached "$d"
          grep -qx "/$d/" .git/info/exclude || echo "/$d/" >> .git/info/exclude
        done ;;
-  off) for d in "${all[@]}"; do
-         sed -i "\\#^/$d/\$#d" .git/info/exclude
+  off) # Every folder `on` may have dropped (any SLIM_DIRS given then), i.e. these and their subfolders.
+       for d in "${all[@]}"; do
+         sed -i "\\#^/$d\\(/.*\\)\\?/\$#d" .git/info/exclude 2>/dev/null || true
          git reset -q -- "$d"
        done ;;
   *)   echo "usage: [SLIM_DIRS='dir ...'] $0 on|off" >&2; exit 2 ;;
