@@ -138,7 +138,10 @@ def _seconds(results: dict[str, dict | None]) -> list[list[str]]:
 
 
 def training_times(results_dir: str | os.PathLike) -> list[list[str]]:
-    """Wall time of every model trained by this run (from its checkpoint's config.json)."""
+    """Wall time of every model trained by this run (from its checkpoint's config.json).
+
+    An acquisition's is the sum of its rounds' seconds (`history.seconds`): its `wall_time_s` is
+    that of the last call only when the training resumed from a state in several calls."""
     import json
 
     rows = []
@@ -148,8 +151,9 @@ def training_times(results_dir: str | os.PathLike) -> list[list[str]]:
         except (OSError, json.JSONDecodeError):
             continue
         wall = (doc.get("metadata") or {}).get("wall_time_s", doc.get("wall_time_s"))
-        if wall is None and isinstance((doc.get("history") or {}).get("seconds"), list):
-            wall = sum(doc["history"]["seconds"])
+        rounds = (doc.get("history") or {}).get("seconds")
+        if isinstance(rounds, list) and rounds:
+            wall = sum(float(x) for x in rounds)
         if wall is not None:
             device = (doc.get("metadata") or {}).get("device") or doc.get("device") or "?"
             rows.append([f"train {config.parent.parent.name}/{config.parent.name}", "", device, f"{float(wall):.0f}"])

@@ -373,3 +373,18 @@ def test_machine_names_the_host_the_device_and_the_cores(monkeypatch):
     assert label.startswith("bench-host: ") and f"{os.cpu_count()} CPU cores" in label
     if jax.devices()[0].platform == "cpu":
         assert label.startswith("bench-host: CPU only, ") and "cpu cpu" not in label
+
+
+def test_training_rows_sum_a_resumed_acquisitions_rounds(tmp_path):
+    # An acquisition trained in two calls records the last call's wall time; its rounds' seconds
+    # cover the whole training. An estimator's wall time (accumulated across resumes) is kept.
+    from jaxtouch.experiments import report
+
+    acq = tmp_path / "checkpoints" / "cloth" / "acquisition"
+    est = tmp_path / "checkpoints" / "cloth" / "xattn"
+    acq.mkdir(parents=True), est.mkdir(parents=True)
+    (acq / "config.json").write_text(json.dumps({"wall_time_s": 170.0, "device": "card",
+                                                 "history": {"seconds": [200.0, 160.0, 160.0, 170.0]}}))
+    (est / "config.json").write_text(json.dumps({"metadata": {"wall_time_s": 38.4, "device": "card"}}))
+    assert report.training_times(tmp_path) == [["train cloth/acquisition", "", "card", "690"],
+                                               ["train cloth/xattn", "", "card", "38"]]
