@@ -42,7 +42,7 @@ def test_paper_report_is_rendered_from_its_result_files():
 # Parts of the committed `paper` run still being computed (their rollouts resume from the
 # chunk caches in results/paper/.partial/). Empty once the run is complete.
 PENDING = {"vision"}     # the vision oracle: 561 rollouts on a GPU, 152 of them cached
-PENDING_SENSITIVITY = {"gpis"}   # the GPIS-variance column: rope's regimes cached, cloth's and the soft body's to run
+PENDING_SENSITIVITY = {"gpis"}   # the GPIS-variance column: rope's and the soft body's regimes cached, cloth's to run
 
 
 def test_paper_run_is_complete_at_the_papers_sizes_but_for_its_pending_parts():
@@ -66,7 +66,7 @@ def test_paper_runs_sensitivity_table_runs_every_policy_but_its_pending_ones():
     assert set(doc["objects"]) == {"cloth", "rope", "softbody"}
     for name in PENDING_SENSITIVITY:     # what a resumed run starts from
         cached = list((ROOT / "paper" / ".partial").glob(f"paper-sensitivity_*-{name}-200x10-*"))
-        assert {c.name.split("-")[1] for c in cached} >= {"sensitivity_rope"}
+        assert {c.name.split("-")[1] for c in cached} >= {"sensitivity_rope", "sensitivity_softbody"}
 
 
 def test_paper_runs_pending_vision_oracle_resumes_from_its_cache():
