@@ -160,9 +160,10 @@ def quick() -> ReproduceConfig:
     configurations x 3 seeds; cheap policies over 15 configurations x 2 seeds; the oracle
     over 3 configurations x 2 seeds and, to fit a CPU, scoring 32 random candidates per step
     over one noise draw instead of 4 (a lower bound on the full oracle, flagged in the report;
-    docs/active.md measures what D = 1 loses). The sensitivity table: cloth's
-    random, GP (GPIS variance and the grid GP's variance) and learned policies (its oracle took about 225 s a regime at D = 4 on the 2-core
-    CPU, 4 regimes; the paper preset runs every policy on every object). The vision experiment uses the
+    docs/active.md measures what D = 1 loses). The sensitivity table: cloth's random, GP
+    (GPIS variance and the grid GP's variance) and learned policies (its oracle took about 225 s
+    a regime at D = 4 on the 2-core CPU, 4 regimes; the paper preset runs every policy on every
+    object). The vision experiment uses the
     shipped `checkpoints/cloth/vision` (256 depth points per frame) and the cached renders
     `data/cloth_vision.npz`, at the same sizes. Runtime on the 2-core CPU: see the README.
     """
