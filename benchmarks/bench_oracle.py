@@ -6,9 +6,13 @@ The oracle step scores every candidate of a state with K-1 touches (choosing the
 for each of the N candidates and each of the D noise draws it reconstructs with the
 ensemble (M member networks) and measures the true error (`jaxtouch.active.oracle`, variant
 `expected`; `--variant clairvoyant` or `noise_free` time one reconstruction per candidate).
-Three ways:
+Four ways:
 
   vectorized  one jitted program, vmap over all N candidates x D draws (`oracle.candidate_errors`)
+  fused       the same errors with the estimator's per-vertex tail as one Pallas kernel over every
+              candidate x draw x member (`impl='fused'`, `jaxtouch.estimator.fused`), timed for
+              each kernel tiling of `--fused-tilings` (rows per program x warps); GPU only by
+              default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
   loop        a Python loop over candidates and draws, each a jitted single reconstruction
               (`oracle.candidate_errors_loop`), the same arithmetic (`--loop-repeats 0` skips it)
   learned     one jitted program: one ensemble belief + features + MLP over the N candidates
@@ -28,6 +32,7 @@ initialised networks of the same architecture (timing does not depend on the wei
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import sys
@@ -75,6 +80,10 @@ def main(argv=None) -> int:
     p.add_argument("--draws", type=int, default=None, help="noise draws D of the expected oracle (default: oracle.DEFAULT_DRAWS)")
     p.add_argument("--variant", default="expected", choices=("expected", "noise_free", "clairvoyant"))
     p.add_argument("--ceiling-size", type=int, default=None, help="matmul size for the FLOP ceiling")
+    p.add_argument("--fused", default="auto", choices=("auto", "on", "off"),
+                   help="time the fused oracle (auto: on a GPU only)")
+    p.add_argument("--fused-tilings", default="64x4,128x4,128x8,32x4",
+                   help="comma-separated ROWSxWARPS kernel tilings of the fused oracle to time")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
 
@@ -118,7 +127,12 @@ def main(argv=None) -> int:
     passes = n * int(offsets.shape[-2])       # ensemble forward passes per step: candidates x draws
 
     def oracle_step(p, t, v, e, batch_size=args.oracle_batch_size):
-        errors = oracle.candidate_errors(lambda tt: ensemble.belief(p, tt), t, v, e, batch_size)
+        errors = oracle.candidate_errors(functools.partial(ensemble.belief, p), t, v, e, batch_size)
+        return choose(-errors, t.touched(n)), errors
+
+    def fused_step(p, t, v, e, rows, warps):
+        errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
+                                               args.oracle_batch_size, block_rows=rows, num_warps=warps)
         return choose(-errors, t.touched(n)), errors
 
     def learned_step(p, ap, t):
@@ -167,6 +181,26 @@ def main(argv=None) -> int:
         max_diff = float(np.max(np.abs(np.asarray(errors_vec) - errors_loop)))
     learned_s = median_time(lambda: learned_jit(params, acq_params, touches), args.repeats)
 
+    fused_runs = []
+    if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
+        for tiling in args.fused_tilings.split(","):
+            rows, warps = (int(x) for x in tiling.lower().split("x"))
+            fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps))
+            t0 = time.perf_counter()
+            try:
+                fn.lower(params, touches, vertices, offsets).compile()
+            except Exception as e:  # a tiling the card's compiler rejects (registers, shared memory)
+                fused_runs.append({"tiling": tiling, "error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"})
+                continue
+            run_compile = time.perf_counter() - t0
+            run_s = median_time(lambda: fn(params, touches, vertices, offsets), args.repeats)
+            choice_f, errors_f = fn(params, touches, vertices, offsets)
+            fused_runs.append({"tiling": tiling, "seconds": run_s, "compile_s": run_compile,
+                               "same_choice": int(choice_f) == int(choice_vec),
+                               "max_abs_error_difference": float(jnp.max(jnp.abs(errors_f - errors_vec)))})
+    timed = [r for r in fused_runs if "seconds" in r]
+    best = min(timed, key=lambda r: r["seconds"]) if timed else None
+
     size = args.ceiling_size or (8192 if jax.default_backend() != "cpu" else 1024)
     matmul_rate, copy_rate = ceilings(size, args.repeats)
     floor_compute, floor_memory = flops / matmul_rate, min_bytes / copy_rate
@@ -188,6 +222,11 @@ def main(argv=None) -> int:
         "matmul_ceiling_flops_per_s": matmul_rate, "matmul_ceiling_size": size, "copy_ceiling_bytes_per_s": copy_rate,
         "floor_s": floor, "floor_bound": "compute" if floor_compute >= floor_memory else "memory",
         "time_over_floor": vec_s / floor,
+        "fused": fused_runs,
+        "fused_best_tiling": best and best["tiling"],
+        "oracle_fused_s": best and best["seconds"],
+        "fused_time_over_floor": best and best["seconds"] / floor,
+        "vectorized_over_fused": best and vec_s / best["seconds"],
     }
     rows = [
         ("device", f"{result['device']} ({result['backend']})"),
@@ -203,6 +242,13 @@ def main(argv=None) -> int:
         ("ceilings (measured)", f"matmul {matmul_rate / 1e9:.1f} GFLOP/s, copy {copy_rate / 1e9:.1f} GB/s"),
         ("floor", f"{floor * 1e3:.3f} ms ({result['floor_bound']}-bound); measured {vec_s / floor:.1f}x the floor"),
     ]
+    for r in fused_runs:
+        if "error" in r:
+            rows.append((f"fused {r['tiling']}", f"not compiled: {r['error']}"))
+        else:
+            rows.append((f"fused {r['tiling']}", f"{r['seconds'] * 1e3:.2f} ms = {r['seconds'] / floor:.1f}x the floor, "
+                         f"{vec_s / r['seconds']:.1f}x faster than vectorized; same choice {r['same_choice']}, "
+                         f"max |diff| {r['max_abs_error_difference']:.2e}"))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{width}}  {v}")
@@ -211,7 +257,7 @@ def main(argv=None) -> int:
 
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(result, indent=2) + "\n")
-    return 0 if result["same_choice"] else 1
+    return 0 if result["same_choice"] and all(r.get("same_choice", True) for r in fused_runs) else 1
 
 
 if __name__ == "__main__":

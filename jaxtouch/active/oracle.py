@@ -25,7 +25,11 @@ drew the touch noise. `clairvoyant` prefers candidates whose real noise happens 
 
 All candidates x draws are one compiled computation (vmap over candidates of a vmap over
 draws), chunked over candidates with `jax.lax.map(..., batch_size=...)` where all of them
-at once would not fit in memory. `candidate_errors_loop` is the same computation as a
+at once would not fit in memory. `impl='fused'` computes the same errors with the estimator
+split at its per-vertex tail and the tail as one fused kernel over every candidate x draw x
+member (`jaxtouch.estimator.fused`; a cross-attention ensemble's belief only): on a GPU the
+XLA program is bound by the memory traffic of its per-vertex intermediates, which the kernel
+keeps in registers. `candidate_errors_loop` is the same computation as a
 plain Python loop over candidates and draws, the reference of the tests and benchmark.
 
 Example:
@@ -56,6 +60,8 @@ from jaxtouch.core.metrics import mean_vertex_error
 from jaxtouch.core.types import Touches
 
 VARIANTS = ("expected", "noise_free", "clairvoyant")
+IMPLS = ("xla", "fused")
+"""How the candidates' reconstructions are computed (`candidate_errors`); the same numbers."""
 """Oracle variants (see the module docstring); `expected` is the EER oracle."""
 DEFAULT_VARIANT = "expected"
 DEFAULT_DRAWS = 4
@@ -64,10 +70,12 @@ DRAW_STREAM = 0x0D7A
 """fold_in constant that derives the oracle's draw key from a policy's per-step key."""
 
 
-def check_variant(variant: str, n_draws: int) -> None:
-    """Raise JaxtouchError for an unknown variant or a non-positive number of draws."""
+def check_variant(variant: str, n_draws: int, impl: str = "xla") -> None:
+    """Raise JaxtouchError for an unknown variant or implementation, or a non-positive number of draws."""
     if variant not in VARIANTS:
         raise JaxtouchError(f"unknown oracle variant {variant!r}; known: {', '.join(VARIANTS)}")
+    if impl not in IMPLS:
+        raise JaxtouchError(f"unknown oracle implementation {impl!r}; known: {', '.join(IMPLS)}")
     if int(n_draws) < 1:
         raise JaxtouchError(f"the oracle needs at least one noise draw, got {n_draws}")
 
@@ -105,6 +113,7 @@ def candidate_errors(
     batch_size: int | None = None,
     candidates: Int[Array, "C"] | None = None,
     weights: Float[Array, "N"] | None = None,
+    impl: str = "xla",
 ) -> Float[Array, "C"]:
     """The mean over draws d of E(S + {c observed at x_c + offsets[d]}), for every candidate c at once.
 
@@ -121,10 +130,16 @@ def candidate_errors(
         all their draws), a smaller value chunks the candidates through `jax.lax.map`.
       candidates: the vertex ids to score (C,); None: every vertex.
       weights: (N,) per-vertex weights of the error (None: the plain mean over vertices).
+      impl: 'xla' (vmap of `belief_fn`) or 'fused' (`jaxtouch.estimator.fused`; needs
+        `belief_fn` to be a cross-attention ensemble's `functools.partial(Ensemble.belief, params)`).
 
     Returns:
       (N,) (or (C,) with `candidates`) expected true mean vertex error after touching each candidate.
     """
+    if impl == "fused":
+        return candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size, candidates, weights)
+    if impl != "xla":
+        raise JaxtouchError(f"unknown oracle implementation {impl!r}; known: {', '.join(IMPLS)}")
     if candidates is None:
         candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
     offsets = jnp.asarray(offsets, jnp.float32)
@@ -142,6 +157,45 @@ def candidate_errors(
     if batch_size is None or batch_size >= candidates.shape[0]:
         return jax.vmap(one)(xs)
     return jax.lax.map(one, xs, batch_size=batch_size)
+
+
+def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=None, candidates=None, weights=None,
+                           *, block_rows: int | None = None, num_warps: int | None = None):
+    """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
+    by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`: its kernel's tiling,
+    None: the defaults there)."""
+    from jaxtouch.estimator import fused
+
+    found = fused.ensemble_of(belief_fn)
+    if found is None:
+        raise JaxtouchError("the fused oracle needs an ensemble's belief (functools.partial(Ensemble.belief, "
+                            "params)); use impl='xla' for any other belief function")
+    ensemble, params = found
+    fused.check_supported(ensemble.config)
+    tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps)) if v is not None}
+    if candidates is None:
+        candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
+    offsets = jnp.asarray(offsets, jnp.float32)
+    if offsets.ndim == 2:
+        offsets = jnp.broadcast_to(offsets, (candidates.shape[0],) + offsets.shape)
+
+    def chunk(args):
+        c, offs = args                                        # (C',), (C', D, 3)
+        n_c, n_d = offs.shape[:2]
+        obs = vertices[c][:, None, :] + offs                  # (C', D, 3)
+        ids = jnp.repeat(c, n_d)
+        sets = jax.vmap(touches.add)(ids, obs.reshape(-1, 3))
+        mean = jnp.mean(fused.predict_batch(ensemble, params, sets, **tiling), axis=0)      # (C' D, N, 3)
+        errors = jax.vmap(lambda m: mean_vertex_error(m, vertices, weights))(mean)
+        return jnp.mean(errors.reshape(n_c, n_d), axis=1)
+
+    n = candidates.shape[0]
+    if batch_size is None or batch_size >= n:
+        return chunk((candidates, offsets))
+    pad = -n % batch_size                                     # whole chunks; the padding is dropped
+    c = jnp.pad(candidates, (0, pad), mode="edge").reshape(-1, batch_size)
+    o = jnp.pad(offsets, ((0, pad), (0, 0), (0, 0)), mode="edge").reshape((-1, batch_size) + offsets.shape[1:])
+    return jax.lax.map(chunk, (c, o)).reshape(-1)[:n]
 
 
 def variant_offsets(
@@ -183,6 +237,7 @@ def oracle_errors(
     batch_size: int | None = None,
     candidates: Int[Array, "C"] | None = None,
     weights: Float[Array, "N"] | None = None,
+    impl: str = "xla",
 ) -> Float[Array, "C"]:
     """Candidate errors of the named oracle variant (`candidate_errors` with `variant_offsets`).
 
@@ -192,10 +247,11 @@ def oracle_errors(
       n_draws: D ('expected' only).
       sigma: touch noise standard deviation of the draws (None: `jaxtouch.core.touch.SIGMA`).
       noise: the rollout's per-vertex noise ('clairvoyant' only).
-      batch_size, candidates, weights: as in `candidate_errors`.
+      batch_size, candidates, weights, impl: as in `candidate_errors`.
     """
+    check_variant(variant, n_draws, impl)
     offsets = variant_offsets(variant, key, n_draws, sigma, noise, candidates)
-    return candidate_errors(belief_fn, touches, vertices, offsets, batch_size, candidates, weights)
+    return candidate_errors(belief_fn, touches, vertices, offsets, batch_size, candidates, weights, impl)
 
 
 def candidate_errors_loop(

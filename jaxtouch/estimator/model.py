@@ -174,6 +174,22 @@ def attend(module: nn.Module, cfg, queries, tokens, mask):
     return AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier, name="cross_attention")(
         queries, context, context_mask)
 
+def touch_token_inputs(cfg: ModelConfig, touches: Touches, query_grid: GridCoords):
+    """The token MLP's inputs (capacity, 3 + grid features) and the touches' centre (3,).
+
+    Positions are centred on the masked mean of the real touches (zero when there are none:
+    the output is then the learned mean shape around the origin) and divided by
+    `position_scale`; padded slots get zeros.
+    """
+    mask = touches.mask
+    weights = mask.astype(jnp.float32)
+    centre = jnp.sum(touches.positions * weights[:, None], axis=0) / jnp.maximum(jnp.sum(weights), 1.0)
+    relative = (touches.positions - centre) / cfg.position_scale
+    relative = jnp.where(mask[:, None], relative, 0.0)
+    token_grid = query_grid[touches.vertex_ids]
+    return jnp.concatenate([relative, _grid_features(token_grid, cfg.grid_frequencies)], axis=-1), centre
+
+
 class TouchEstimator(nn.Module):
     """Touches + query grid -> (N, 3) vertex positions, for ONE configuration (vmap to batch)."""
 
@@ -185,17 +201,9 @@ class TouchEstimator(nn.Module):
         mask = touches.mask
         weights = mask.astype(jnp.float32)
         count = jnp.sum(weights)
-        # Masked mean of the real touches (zero when there are none: the output is then the
-        # learned mean shape around the origin).
-        centre = jnp.sum(touches.positions * weights[:, None], axis=0) / jnp.maximum(count, 1.0)
-        relative = (touches.positions - centre) / cfg.position_scale
-        relative = jnp.where(mask[:, None], relative, 0.0)
-        token_grid = query_grid[touches.vertex_ids]
-
-        embed_grid = lambda g: _grid_features(g, cfg.grid_frequencies)  # noqa: E731
-        tokens = MLP(cfg.width, cfg.token_depth, name="token_mlp")(
-            jnp.concatenate([relative, embed_grid(token_grid)], axis=-1))
-        queries = MLP(cfg.width, cfg.token_depth, name="query_mlp")(embed_grid(query_grid))
+        token_inputs, centre = touch_token_inputs(cfg, touches, query_grid)
+        tokens = MLP(cfg.width, cfg.token_depth, name="token_mlp")(token_inputs)
+        queries = MLP(cfg.width, cfg.token_depth, name="query_mlp")(_grid_features(query_grid, cfg.grid_frequencies))
 
         if cfg.arch == "xattn":
             features = nn.LayerNorm()(attend(self, cfg, queries, tokens, mask))

@@ -1,0 +1,279 @@
+"""Many reconstructions at once: the estimator split at the per-vertex tail, the tail fused.
+
+The EER oracle reconstructs every candidate x draw (cloth: 400 x 4 touch sets) with every
+member. Almost all of that work is per output vertex and per touch set: each vertex's query
+cross-attends to the touch set's tokens, then a feed-forward layer and the decoder MLP turn
+it into a position. XLA runs those layers one kernel each, so every 400 x 256 intermediate
+of every reconstruction goes through GPU memory; the step is then bound by that traffic, far
+above its arithmetic. Here the model is split in three:
+
+| part | depends on | cost |
+|---|---|---|
+| `query_state`: the query MLP, LayerNorm and query projection | the member only | once per member |
+| `context`: token MLP, self-attention, keys and values | the touch set | T tokens (T << N vertices) |
+| the tail: cross-attention over T, feed-forward, LayerNorm, decoder | both | N vertices per touch set |
+
+and the tail is one Pallas kernel (`tail_pallas`, Triton on a GPU) that keeps a tile of
+vertex rows in registers through every layer: it reads the tile's queries, the touch set's T
+keys and values and the member's weights, and writes only the 3D output. `tail_reference`
+is the same arithmetic in plain jax.numpy, the reference of the tests; `predict_batch` is
+`jax.vmap(Ensemble.predict)` over a batch of touch sets by either path (tested equal to it).
+
+Only the cross-attention architecture ('xattn') has this tail; the kernel needs the width
+and the head width to be powers of two of at least 16 (the shipped models: 128 and 32).
+
+Example:
+    >>> from jaxtouch.estimator.ensemble import Ensemble
+    >>> from jaxtouch.estimator.model import ModelConfig
+    >>> ens = Ensemble(ModelConfig(grid_shape=(6, 1), width=32, heads=2))
+    >>> params = ens.init(jax.random.key(0), members=2)
+    >>> batch = jax.tree.map(lambda x: jnp.stack([x, x]), Touches.empty(4))
+    >>> predict_batch(ens, params, batch, impl="reference").shape     # (M, B, N, 3)
+    (2, 2, 6, 3)
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from jaxtouch.core.errors import JaxtouchError
+from jaxtouch.core.types import Touches
+from jaxtouch.estimator.model import MLP, AttentionBlock, ModelConfig, _grid_features, touch_token_inputs
+
+IMPLS = ("pallas", "reference")
+DEFAULT_BLOCK_ROWS = 128
+"""Vertex rows per kernel program (a power of two >= 16; the vertices are padded to a multiple)."""
+DEFAULT_NUM_WARPS = 4
+"""Triton warps per kernel program."""
+_NEG = -1e30          # additive attention bias of a padded or empty token slot
+_LN_EPS = 1e-6        # flax.linen.LayerNorm's default epsilon
+
+
+def check_supported(cfg: ModelConfig) -> None:
+    """Raise JaxtouchError unless `cfg` has the fused tail (xattn, power-of-two widths >= 16)."""
+    if cfg.arch != "xattn":
+        raise JaxtouchError(f"the fused reconstruction needs the 'xattn' architecture, not {cfg.arch!r}")
+    head = cfg.width // cfg.heads
+    if cfg.width < 16 or head < 16 or cfg.width & (cfg.width - 1) or head & (head - 1):
+        raise JaxtouchError(f"the fused reconstruction needs the width ({cfg.width}) and the head width "
+                            f"({head}) to be powers of two of at least 16")
+
+
+def _dense(p, x):
+    return x @ p["kernel"] + p["bias"]
+
+
+def _dense_heads(p, x):
+    """flax DenseGeneral to (heads, head width), flattened to heads * head width."""
+    w = p["kernel"].reshape(p["kernel"].shape[0], -1)
+    return x @ w + p["bias"].reshape(-1)
+
+
+def query_state(cfg: ModelConfig, p, query_grid) -> tuple[Float[Array, "N W"], Float[Array, "N W"]]:
+    """One member's touch-independent query features x0 and its scaled cross-attention queries."""
+    x0 = MLP(cfg.width, cfg.token_depth).apply({"params": p["query_mlp"]},
+                                               _grid_features(query_grid, cfg.grid_frequencies))
+    ca = p["cross_attention"]
+    ln = nn.LayerNorm().apply({"params": ca["LayerNorm_0"]}, x0)
+    q = _dense_heads(ca["MultiHeadDotProductAttention_0"]["query"], ln)
+    return x0, q / math.sqrt(cfg.width // cfg.heads)
+
+
+def context(cfg: ModelConfig, p, touches: Touches, query_grid):
+    """One member's cross-attention keys and values (T, W) over [null, tokens], their validity
+    (T,) and the touches' centre (3,): everything of a reconstruction that is not per vertex."""
+    inputs, centre = touch_token_inputs(cfg, touches, query_grid)
+    tokens = MLP(cfg.width, cfg.token_depth).apply({"params": p["token_mlp"]}, inputs)
+    ctx = jnp.concatenate([p["null_token"], tokens], axis=0)
+    valid = jnp.concatenate([jnp.ones((1,), bool), touches.mask])
+    ctx = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier).apply(
+        {"params": p["self_attention"]}, ctx, ctx, valid)
+    ca = p["cross_attention"]
+    ln = nn.LayerNorm().apply({"params": ca["LayerNorm_1"]}, ctx)
+    attn = ca["MultiHeadDotProductAttention_0"]
+    return _dense_heads(attn["key"], ln), _dense_heads(attn["value"], ln), valid, centre
+
+
+def tail_weights(cfg: ModelConfig, p) -> dict:
+    """One member's tail parameters, flattened to 2D matrices and 1D vectors; the decoder's
+    3-wide output layer is zero-padded to 16 columns (a kernel's smallest matrix product)."""
+    ca = p["cross_attention"]
+    out = ca["MultiHeadDotProductAttention_0"]["out"]
+    dec = p["decoder"]
+    last = f"Dense_{cfg.decoder_depth}"
+    w = {
+        "wo": out["kernel"].reshape(cfg.width, cfg.width), "bo": out["bias"],
+        "ln_s": ca["LayerNorm_2"]["scale"], "ln_b": ca["LayerNorm_2"]["bias"],
+        "w1": ca["Dense_0"]["kernel"], "b1": ca["Dense_0"]["bias"],
+        "w2": ca["Dense_1"]["kernel"], "b2": ca["Dense_1"]["bias"],
+        "lnf_s": p["LayerNorm_0"]["scale"], "lnf_b": p["LayerNorm_0"]["bias"],
+        "dw_out": jnp.pad(dec[last]["kernel"], ((0, 0), (0, 13))),
+        "db_out": jnp.pad(dec[last]["bias"], (0, 13)),
+    }
+    for i in range(cfg.decoder_depth):
+        w[f"dw{i}"], w[f"db{i}"] = dec[f"Dense_{i}"]["kernel"], dec[f"Dense_{i}"]["bias"]
+    return w
+
+
+def _layer_norm(x, scale, bias):
+    mean = jnp.mean(x, axis=-1, keepdims=True)
+    var = jnp.maximum(jnp.mean(x * x, axis=-1, keepdims=True) - mean * mean, 0.0)
+    return (x - mean) * jax.lax.rsqrt(var + _LN_EPS) * scale + bias
+
+
+def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array, "N 16"]:
+    """The tail for one member and one touch set in jax.numpy: (N, 16), the first 3 columns
+    the decoder's output (before the centre and position scale), the rest zero."""
+    n, width = x0.shape
+    heads, hd = cfg.heads, width // cfg.heads
+    s = jnp.einsum("nhd,thd->hnt", q.reshape(n, heads, hd), k.reshape(-1, heads, hd))
+    s = jnp.where(valid[None, None, :], s, jnp.finfo(jnp.float32).min)
+    o = jnp.einsum("hnt,thd->nhd", jax.nn.softmax(s, axis=-1), v.reshape(-1, heads, hd)).reshape(n, width)
+    x = x0 + o @ w["wo"] + w["bo"]
+    h = nn.gelu(_layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
+    x = x + h @ w["w2"] + w["b2"]
+    f = _layer_norm(x, w["lnf_s"], w["lnf_b"])
+    for i in range(cfg.decoder_depth):
+        f = nn.gelu(f @ w[f"dw{i}"] + w[f"db{i}"])
+    return f @ w["dw_out"] + w["db_out"]
+
+
+def _tail_kernel(cfg: ModelConfig, *refs):
+    """One program: a tile of vertex rows of one member and one touch set, through the tail."""
+    names = ["x0", "q", "k", "v", "bias"] + _weight_names(cfg)
+    r = dict(zip(names, refs[:-1]))
+    out_ref = refs[-1]
+    width = cfg.width
+    hd = width // cfg.heads
+    dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
+    bias = r["bias"][...]
+    x = r["x0"][...] + r["bo"][...][None, :]
+    for h in range(cfg.heads):
+        cols = slice(h * hd, (h + 1) * hd)
+        s = jax.lax.dot_general(r["q"][:, cols], r["k"][:, cols], (((1,), (1,)), ((), ())),
+                                preferred_element_type=jnp.float32) + bias[None, :]
+        e = jnp.exp(s - jnp.max(s, axis=1, keepdims=True))
+        a = e / jnp.sum(e, axis=1, keepdims=True)
+        x = x + dot(dot(a, r["v"][:, cols]), r["wo"][cols, :])
+    y = _layer_norm(x, r["ln_s"][...][None, :], r["ln_b"][...][None, :])
+    hidden = cfg.ffn_multiplier * width
+    for j in range(0, hidden, width):       # the feed-forward layer in width-wide slices
+        cols = slice(j, j + width)
+        hj = nn.gelu(dot(y, r["w1"][:, cols]) + r["b1"][cols][None, :])
+        x = x + dot(hj, r["w2"][cols, :])
+    x = x + r["b2"][...][None, :]
+    f = _layer_norm(x, r["lnf_s"][...][None, :], r["lnf_b"][...][None, :])
+    for i in range(cfg.decoder_depth):
+        f = nn.gelu(dot(f, r[f"dw{i}"][...]) + r[f"db{i}"][...][None, :])
+    out_ref[...] = dot(f, r["dw_out"][...]) + r["db_out"][...][None, :]
+
+
+def _weight_names(cfg: ModelConfig) -> list[str]:
+    """The keys of `tail_weights`, in the order the kernel takes them."""
+    return sorted(["wo", "bo", "ln_s", "ln_b", "w1", "b1", "w2", "b2", "lnf_s", "lnf_b", "dw_out", "db_out"]
+                  + [f"{a}{i}" for i in range(cfg.decoder_depth) for a in ("dw", "db")])
+
+
+def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
+                num_warps: int = DEFAULT_NUM_WARPS, interpret: bool = False) -> Float[Array, "M B N 16"]:
+    """The tail of every member m and touch set b in one Pallas call.
+
+    Args:
+      w: `tail_weights` stacked over members (leading axis M).
+      x0, q: (M, N, W) query features and scaled queries (`query_state`).
+      k, v: (M, B, T, W) keys and values (`context`), T a power of two >= 16.
+      bias: (B, T) additive attention bias: 0 for a real token, a large negative otherwise.
+      block_rows: vertex rows per program (a power of two >= 16); N is padded to a multiple.
+      num_warps: Triton warps per program.
+      interpret: run the kernel in Pallas's interpreter (any backend; the tests' CPU path).
+
+    Returns:
+      (M, B, N, 16): the decoder's output in the first 3 columns.
+    """
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as pltriton
+
+    m, n, width = x0.shape
+    b, t = bias.shape
+    if block_rows < 16 or block_rows & (block_rows - 1):
+        raise JaxtouchError(f"block_rows must be a power of two >= 16, got {block_rows}")
+    pad = -n % block_rows
+    x0p = jnp.pad(x0, ((0, 0), (0, pad), (0, 0)))
+    qp = jnp.pad(q, ((0, 0), (0, pad), (0, 0)))
+    rows = n + pad
+    names = _weight_names(cfg)
+
+    def member_block(a):
+        return pl.BlockSpec((None,) + a.shape[1:], lambda mi, bi, ti, nd=a.ndim - 1: (mi,) + (0,) * nd)
+
+    in_specs = [
+        pl.BlockSpec((None, block_rows, width), lambda mi, bi, ti: (mi, ti, 0)),
+        pl.BlockSpec((None, block_rows, width), lambda mi, bi, ti: (mi, ti, 0)),
+        pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+        pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+        pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
+    ] + [member_block(w[name]) for name in names]
+    call = pl.pallas_call(
+        functools.partial(_tail_kernel, cfg),
+        out_shape=jax.ShapeDtypeStruct((m, b, rows, 16), jnp.float32),
+        grid=(m, b, rows // block_rows),
+        in_specs=in_specs,
+        out_specs=pl.BlockSpec((None, None, block_rows, 16), lambda mi, bi, ti: (mi, bi, ti, 0)),
+        compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=1),
+        interpret=interpret,
+        name="jaxtouch_estimator_tail",
+    )
+    return call(x0p, qp, k, v, bias, *[w[name] for name in names])[:, :, :n]
+
+
+def ensemble_of(belief_fn):
+    """(ensemble, params) when `belief_fn` is `functools.partial(Ensemble.belief, params)` (what
+    `Estimator.belief_fn` and the rollouts build), else None."""
+    from jaxtouch.estimator.ensemble import Ensemble
+
+    if isinstance(belief_fn, functools.partial) and len(belief_fn.args) == 1 and not belief_fn.keywords:
+        owner = getattr(belief_fn.func, "__self__", None)
+        if isinstance(owner, Ensemble) and getattr(belief_fn.func, "__name__", "") == "belief":
+            return owner, belief_fn.args[0]
+    return None
+
+
+def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
+                  block_rows: int = DEFAULT_BLOCK_ROWS, num_warps: int = DEFAULT_NUM_WARPS,
+                  interpret: bool | None = None) -> Float[Array, "M B N 3"]:
+    """Every member's reconstruction of every touch set of a batch (leading axis B of `touches`).
+
+    The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
+    transposed to (M, B, N, 3), by the split model: 'pallas' runs the tail as one fused
+    kernel (`interpret` None: interpreted unless on a GPU), 'reference' in jax.numpy.
+    """
+    cfg = ensemble.config
+    check_supported(cfg)
+    if impl not in IMPLS:
+        raise JaxtouchError(f"unknown fused implementation {impl!r}; known: {', '.join(IMPLS)}")
+    grid = ensemble.query_grid
+    x0, q = jax.vmap(lambda p: query_state(cfg, p["params"], grid))(params)
+    k, v, valid, centre = jax.vmap(                       # members outside, touch sets inside
+        lambda p: jax.vmap(lambda tt: context(cfg, p["params"], tt, grid))(touches))(params)
+    valid, centre = valid[0], centre[0]                   # (B, T), (B, 3): the same for every member
+    w = jax.vmap(lambda p: tail_weights(cfg, p["params"]))(params)
+    if impl == "reference":
+        one = lambda wm, x0m, qm, km, vm: jax.vmap(  # noqa: E731
+            lambda kb, vb, ok: tail_reference(cfg, wm, x0m, qm, kb, vb, ok))(km, vm, valid)
+        out = jax.vmap(one)(w, x0, q, k, v)
+    else:
+        t = k.shape[2]
+        tp = max(16, 1 << (t - 1).bit_length())           # a power of two >= 16
+        padt = ((0, 0), (0, 0), (0, tp - t), (0, 0))
+        bias = jnp.where(jnp.pad(valid, ((0, 0), (0, tp - t))), 0.0, _NEG).astype(jnp.float32)
+        if interpret is None:
+            interpret = jax.default_backend() != "gpu"
+        out = tail_pallas(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
+                          block_rows=block_rows, num_warps=num_warps, interpret=interpret)
+    return centre[None, :, None, :] + cfg.position_scale * out[..., :3]
