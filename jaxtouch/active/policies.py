@@ -136,18 +136,20 @@ class OraclePolicy:
     """'expected' (the EER oracle), 'noise_free' or 'clairvoyant' (`jaxtouch.active.oracle.VARIANTS`)."""
     draws: int = flax.struct.field(pytree_node=False, default=oracle.DEFAULT_DRAWS)
     """Noise draws D of the expected oracle (common to all candidates, fresh every step)."""
+    impl: str = flax.struct.field(pytree_node=False, default="xla")
+    """How the candidates are reconstructed: 'xla' or 'fused' (`jaxtouch.active.oracle.IMPLS`)."""
     name: ClassVar[str] = "oracle"
     needs_truth: ClassVar[bool] = True
 
     def __post_init__(self):
-        oracle.check_variant(self.variant, self.draws)
+        oracle.check_variant(self.variant, self.draws, self.impl)
 
     def scores(self, ctx: PolicyContext, key: PRNGKeyArray) -> Float[Array, "N"]:
         if ctx.truth is None:
             raise JaxtouchError("the oracle policy needs ground truth in its context")
         errors = oracle.oracle_errors(self.variant, ctx.belief_fn, ctx.touches, ctx.truth.vertices, key=key,
                                       n_draws=self.draws, sigma=ctx.truth.sigma, noise=ctx.truth.noise,
-                                      batch_size=self.batch_size)
+                                      batch_size=self.batch_size, impl=self.impl)
         return -errors
 
 
@@ -166,6 +168,7 @@ def make(
     oracle_batch_size: int | None = None,
     oracle_variant: str = oracle.DEFAULT_VARIANT,
     oracle_draws: int = oracle.DEFAULT_DRAWS,
+    oracle_impl: str = "xla",
 ):
     """Build a policy by registry name with its default parameters.
 
@@ -180,6 +183,7 @@ def make(
       oracle_batch_size: candidates the oracle reconstructs at once (None: all).
       oracle_variant: 'expected' (default), 'noise_free' or 'clairvoyant' (`jaxtouch.active.oracle`).
       oracle_draws: noise draws D of the expected oracle.
+      oracle_impl: 'xla' or 'fused' (the same errors; 'fused' is the fast one on a GPU).
 
     Returns:
       The policy.
@@ -204,7 +208,7 @@ def make(
     if name == "learned":
         params, config, _ = acquisition.load(acquisition_path or acquisition.default_path(spec.name), spec=spec)
         return LearnedPolicy(params=params, config=config)
-    return OraclePolicy(batch_size=oracle_batch_size, variant=oracle_variant, draws=oracle_draws)
+    return OraclePolicy(batch_size=oracle_batch_size, variant=oracle_variant, draws=oracle_draws, impl=oracle_impl)
 
 
 def parse_names(text: str) -> list[str]:

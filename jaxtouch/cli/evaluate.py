@@ -50,6 +50,9 @@ def register(subparsers) -> None:
                    help="candidates the oracle reconstructs at once (default: all N)")
     p.add_argument("--oracle-draws", type=int, default=None,
                    help="noise draws D the expected oracle averages over (default: oracle.DEFAULT_DRAWS)")
+    p.add_argument("--oracle-impl", default="xla", choices=("xla", "fused"),
+                   help="how the oracle reconstructs its candidates: xla, or fused (one Pallas kernel over "
+                        "every candidate; the same errors, faster on a GPU; cross-attention estimators only)")
     p.add_argument("--oracle-variant", default="expected", choices=("expected", "noise_free", "clairvoyant"),
                    help="oracle variant: expected (the EER oracle), noise_free, or clairvoyant (knows the "
                         "rollout's noise; for comparison only)")
@@ -105,10 +108,15 @@ def run(args) -> int:
     if "gpis" in names and gpis_params is None:
         raise JaxtouchError(f"{args.baselines or baselines.baselines_path(spec.name)} has no GPIS section; run "
                             f"`jaxtouch fit-baselines --object {spec.name} --gpis-only`")
+    if args.oracle_impl == "fused" and "oracle" in names:
+        from jaxtouch.estimator import fused
+
+        fused.check_supported(est.ensemble.config)
     built = {
         name: policies.make(name, spec, gp_params=gp_params, gpis_params=gpis_params,
                             acquisition_path=args.policy_checkpoint,
                             oracle_batch_size=args.oracle_batch_size, oracle_variant=args.oracle_variant,
+                            oracle_impl=args.oracle_impl,
                             **({} if args.oracle_draws is None else {"oracle_draws": args.oracle_draws}))
         for name in names
     }

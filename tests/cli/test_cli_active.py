@@ -62,6 +62,7 @@ def test_train_policy_then_evaluate_all_policies(files, capsys):
     (["--policies", "random,greedy"], "unknown policy 'greedy'"),
     (["--n-configs", "999"], "exceeds"),
     (["--budget", "1"], "initial touches"),
+    (["--policies", "oracle", "--oracle-impl", "fused"], "powers of two"),    # width 8, 2 heads: no kernel
 ])
 def test_evaluate_bad_input_is_one_line_exit_2(files, capsys, extra, message):
     args = ["evaluate", "--object", "rope", "--estimator", str(files / "estimator"), "--data",

@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 
 from jaxtouch.active import oracle
+from jaxtouch.active.policies import OraclePolicy
+from jaxtouch.active.rollout import rollout
 from jaxtouch.core import data
 from jaxtouch.core.errors import JaxtouchError
+from jaxtouch.core.objects import get_object
 from jaxtouch.core.touch import random_touches
 from jaxtouch.core.types import Touches
 from jaxtouch.estimator import fused
@@ -70,6 +73,16 @@ def test_fused_oracle_equals_the_vectorized_oracle(rope):
     by_name = oracle.oracle_errors("expected", belief_fn, touches, vertices, key=jax.random.key(9), impl="fused")
     same = oracle.oracle_errors("expected", belief_fn, touches, vertices, key=jax.random.key(9))
     np.testing.assert_allclose(np.asarray(by_name), np.asarray(same), atol=ORACLE_ATOL, rtol=0)
+
+
+def test_a_rollout_with_the_fused_oracle_makes_the_same_touches(rope):
+    ens, params, vertices = rope
+    spec = get_object("rope")
+    belief_fn = functools.partial(ens.belief, params)
+    runs = {impl: rollout(OraclePolicy(impl=impl, draws=2), belief_fn, spec, vertices, jax.random.key(4), budget=6)
+            for impl in oracle.IMPLS}
+    np.testing.assert_array_equal(np.asarray(runs["fused"].vertex_ids), np.asarray(runs["xla"].vertex_ids))
+    np.testing.assert_allclose(np.asarray(runs["fused"].errors), np.asarray(runs["xla"].errors), atol=ORACLE_ATOL)
 
 
 def test_unsupported_models_and_beliefs_are_one_line_errors(rope):
