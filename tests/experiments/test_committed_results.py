@@ -42,7 +42,7 @@ def test_paper_report_is_rendered_from_its_result_files():
 # Parts of the committed `paper` run still being computed (their rollouts resume from the
 # chunk caches in results/paper/.partial/). Empty once the run is complete.
 PENDING = {"vision"}     # the vision oracle: 561 rollouts on a GPU, 152 of them cached
-PENDING_SENSITIVITY = {"gpis"}   # the GPIS-variance column: 2 of the cloth's 4 regimes to run
+PENDING_SENSITIVITY: set[str] = set()   # sensitivity-table columns still running
 
 
 def test_paper_run_is_complete_at_the_papers_sizes_but_for_its_pending_parts():
