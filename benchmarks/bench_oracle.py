@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     p.add_argument("--ceiling-size", type=int, default=None, help="matmul size for the FLOP ceiling")
     p.add_argument("--fused", default="auto", choices=("auto", "on", "off"),
                    help="time the fused oracle (auto: on a GPU only)")
-    p.add_argument("--fused-tilings", default="64x4,128x4,128x8,32x4",
+    p.add_argument("--fused-tilings", default="32x4,64x4,64x8,128x4,128x8",
                    help="comma-separated ROWSxWARPS kernel tilings of the fused oracle to time")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
