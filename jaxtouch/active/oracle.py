@@ -70,12 +70,17 @@ DRAW_STREAM = 0x0D7A
 """fold_in constant that derives the oracle's draw key from a policy's per-step key."""
 
 
+def check_impl(impl: str) -> None:
+    """Raise JaxtouchError for an unknown implementation (`IMPLS`)."""
+    if impl not in IMPLS:
+        raise JaxtouchError(f"unknown oracle implementation {impl!r}; known: {', '.join(IMPLS)}")
+
+
 def check_variant(variant: str, n_draws: int, impl: str = "xla") -> None:
     """Raise JaxtouchError for an unknown variant or implementation, or a non-positive number of draws."""
     if variant not in VARIANTS:
         raise JaxtouchError(f"unknown oracle variant {variant!r}; known: {', '.join(VARIANTS)}")
-    if impl not in IMPLS:
-        raise JaxtouchError(f"unknown oracle implementation {impl!r}; known: {', '.join(IMPLS)}")
+    check_impl(impl)
     if int(n_draws) < 1:
         raise JaxtouchError(f"the oracle needs at least one noise draw, got {n_draws}")
 
@@ -136,27 +141,30 @@ def candidate_errors(
     Returns:
       (N,) (or (C,) with `candidates`) expected true mean vertex error after touching each candidate.
     """
+    check_impl(impl)
     if impl == "fused":
         return candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size, candidates, weights)
-    if impl != "xla":
-        raise JaxtouchError(f"unknown oracle implementation {impl!r}; known: {', '.join(IMPLS)}")
-    if candidates is None:
-        candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
-    offsets = jnp.asarray(offsets, jnp.float32)
-    per_candidate = offsets.ndim == 3
+    xs = _per_candidate(vertices, offsets, candidates)
 
     def one(args):
         c, offs = args
         return jnp.mean(jax.vmap(lambda o: tentative_error(belief_fn, touches, vertices, vertices[c] + o, c,
                                                            weights))(offs))
 
-    if per_candidate:
-        xs = (candidates, offsets)
-    else:
-        xs = (candidates, jnp.broadcast_to(offsets, (candidates.shape[0],) + offsets.shape))
-    if batch_size is None or batch_size >= candidates.shape[0]:
+    if batch_size is None or batch_size >= xs[0].shape[0]:
         return jax.vmap(one)(xs)
     return jax.lax.map(one, xs, batch_size=batch_size)
+
+
+def _per_candidate(vertices, offsets, candidates):
+    """(candidates (C,), offsets (C, D, 3)): every vertex when `candidates` is None, common
+    (D, 3) offsets broadcast to each candidate."""
+    if candidates is None:
+        candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
+    offsets = jnp.asarray(offsets, jnp.float32)
+    if offsets.ndim == 2:
+        offsets = jnp.broadcast_to(offsets, (candidates.shape[0],) + offsets.shape)
+    return candidates, offsets
 
 
 def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=None, candidates=None, weights=None,
@@ -170,14 +178,9 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
     if found is None:
         raise JaxtouchError("the fused oracle needs an ensemble's belief (functools.partial(Ensemble.belief, "
                             "params)); use impl='xla' for any other belief function")
-    ensemble, params = found
-    fused.check_supported(ensemble.config)
+    ensemble, params = found           # predict_batch checks that the ensemble has the fused tail
     tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps)) if v is not None}
-    if candidates is None:
-        candidates = jnp.arange(vertices.shape[0], dtype=jnp.int32)
-    offsets = jnp.asarray(offsets, jnp.float32)
-    if offsets.ndim == 2:
-        offsets = jnp.broadcast_to(offsets, (candidates.shape[0],) + offsets.shape)
+    candidates, offsets = _per_candidate(vertices, offsets, candidates)
 
     def chunk(args):
         c, offs = args                                        # (C',), (C', D, 3)

@@ -65,10 +65,6 @@ def check_supported(cfg: ModelConfig) -> None:
                             f"({head}) to be powers of two of at least 16")
 
 
-def _dense(p, x):
-    return x @ p["kernel"] + p["bias"]
-
-
 def _dense_heads(p, x):
     """flax DenseGeneral to (heads, head width), flattened to heads * head width."""
     w = p["kernel"].reshape(p["kernel"].shape[0], -1)
@@ -85,19 +81,18 @@ def query_state(cfg: ModelConfig, p, query_grid) -> tuple[Float[Array, "N W"], F
     return x0, q / math.sqrt(cfg.width // cfg.heads)
 
 
-def context(cfg: ModelConfig, p, touches: Touches, query_grid):
-    """One member's cross-attention keys and values (T, W) over [null, tokens], their validity
-    (T,) and the touches' centre (3,): everything of a reconstruction that is not per vertex."""
-    inputs, centre = touch_token_inputs(cfg, touches, query_grid)
+def context(cfg: ModelConfig, p, inputs, valid) -> tuple[Float[Array, "T W"], Float[Array, "T W"]]:
+    """One member's cross-attention keys and values over [null, tokens] (T = capacity + 1):
+    everything of a reconstruction that is not per vertex. `inputs` are the token MLP's
+    (`touch_token_inputs`), `valid` (T,) marks the null token and the real touches."""
     tokens = MLP(cfg.width, cfg.token_depth).apply({"params": p["token_mlp"]}, inputs)
     ctx = jnp.concatenate([p["null_token"], tokens], axis=0)
-    valid = jnp.concatenate([jnp.ones((1,), bool), touches.mask])
     ctx = AttentionBlock(cfg.width, cfg.heads, cfg.ffn_multiplier).apply(
         {"params": p["self_attention"]}, ctx, ctx, valid)
     ca = p["cross_attention"]
     ln = nn.LayerNorm().apply({"params": ca["LayerNorm_1"]}, ctx)
     attn = ca["MultiHeadDotProductAttention_0"]
-    return _dense_heads(attn["key"], ln), _dense_heads(attn["value"], ln), valid, centre
+    return _dense_heads(attn["key"], ln), _dense_heads(attn["value"], ln)
 
 
 def tail_weights(cfg: ModelConfig, p) -> dict:
@@ -144,10 +139,9 @@ def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array
     return f @ w["dw_out"] + w["db_out"]
 
 
-def _tail_kernel(cfg: ModelConfig, *refs):
+def _tail_kernel(cfg: ModelConfig, weight_names: list[str], *refs):
     """One program: a tile of vertex rows of one member and one touch set, through the tail."""
-    names = ["x0", "q", "k", "v", "bias"] + _weight_names(cfg)
-    r = dict(zip(names, refs[:-1]))
+    r = dict(zip(["x0", "q", "k", "v", "bias"] + weight_names, refs[:-1]))
     out_ref = refs[-1]
     width = cfg.width
     hd = width // cfg.heads
@@ -172,12 +166,6 @@ def _tail_kernel(cfg: ModelConfig, *refs):
     for i in range(cfg.decoder_depth):
         f = nn.gelu(dot(f, r[f"dw{i}"][...]) + r[f"db{i}"][...][None, :])
     out_ref[...] = dot(f, r["dw_out"][...]) + r["db_out"][...][None, :]
-
-
-def _weight_names(cfg: ModelConfig) -> list[str]:
-    """The keys of `tail_weights`, in the order the kernel takes them."""
-    return sorted(["wo", "bo", "ln_s", "ln_b", "w1", "b1", "w2", "b2", "lnf_s", "lnf_b", "dw_out", "db_out"]
-                  + [f"{a}{i}" for i in range(cfg.decoder_depth) for a in ("dw", "db")])
 
 
 def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
@@ -207,7 +195,7 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     x0p = jnp.pad(x0, ((0, 0), (0, pad), (0, 0)))
     qp = jnp.pad(q, ((0, 0), (0, pad), (0, 0)))
     rows = n + pad
-    names = _weight_names(cfg)
+    names = sorted(w)                                      # the kernel takes the weights in this order
 
     def member_block(a):
         return pl.BlockSpec((None,) + a.shape[1:], lambda mi, bi, ti, nd=a.ndim - 1: (mi,) + (0,) * nd)
@@ -220,7 +208,7 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
         pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
     ] + [member_block(w[name]) for name in names]
     call = pl.pallas_call(
-        functools.partial(_tail_kernel, cfg),
+        functools.partial(_tail_kernel, cfg, names),
         out_shape=jax.ShapeDtypeStruct((m, b, rows, 16), jnp.float32),
         grid=(m, b, rows // block_rows),
         in_specs=in_specs,
@@ -259,9 +247,11 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         raise JaxtouchError(f"unknown fused implementation {impl!r}; known: {', '.join(IMPLS)}")
     grid = ensemble.query_grid
     x0, q = jax.vmap(lambda p: query_state(cfg, p["params"], grid))(params)
-    k, v, valid, centre = jax.vmap(                       # members outside, touch sets inside
-        lambda p: jax.vmap(lambda tt: context(cfg, p["params"], tt, grid))(touches))(params)
-    valid, centre = valid[0], centre[0]                   # (B, T), (B, 3): the same for every member
+    # What depends on the touch set only, once per set: (B, capacity, F), (B, 3), (B, T).
+    inputs, centre = jax.vmap(lambda tt: touch_token_inputs(cfg, tt, grid))(touches)
+    valid = jnp.concatenate([jnp.ones(touches.mask.shape[:1] + (1,), bool), touches.mask], axis=1)
+    k, v = jax.vmap(                                      # members outside, touch sets inside
+        lambda p: jax.vmap(lambda i, ok: context(cfg, p["params"], i, ok))(inputs, valid))(params)
     w = jax.vmap(lambda p: tail_weights(cfg, p["params"]))(params)
     if impl == "reference":
         one = lambda wm, x0m, qm, km, vm: jax.vmap(  # noqa: E731
