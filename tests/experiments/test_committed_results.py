@@ -41,7 +41,7 @@ def test_paper_report_is_rendered_from_its_result_files():
 
 # Parts of the committed `paper` run still being computed (their rollouts resume from the
 # chunk caches in results/paper/.partial/). Empty once the run is complete.
-PENDING = {"vision"}     # the vision oracle: 561 rollouts on a GPU, 152 of them cached
+PENDING: set[str] = set()
 PENDING_SENSITIVITY: set[str] = set()   # sensitivity-table columns still running
 
 
@@ -69,16 +69,16 @@ def test_paper_runs_sensitivity_table_runs_every_policy_but_its_pending_ones():
         assert {c.name.split("-")[1] for c in cached} >= {"sensitivity_rope", "sensitivity_softbody"}
 
 
-def test_paper_runs_pending_vision_oracle_resumes_from_its_cache():
-    if "vision" not in PENDING:
-        pytest.skip("the vision experiment has landed")
+def test_paper_runs_vision_caches_hold_every_rollout():
+    # What the report's vision numbers read: 187 eligible configurations x 10 seeds in chunks
+    # of 64 for the cheap policies, x 3 seeds in chunks of 8 for the oracle.
     caches = {c.name.split("-")[2]: c for c in (ROOT / "paper" / ".partial").glob("paper-vision_cloth-*")}
-    assert {"random", "touch_only", "learned", "oracle"} <= set(caches)
-    # The cheap policies are complete (187 eligible configurations x 10 seeds in chunks of 64);
-    # the oracle (x 3 seeds in chunks of 8) has a strict prefix of its 71 chunks.
+    assert set(caches) == {"random", "touch_only", "learned", "oracle"}
     for name in ("random", "touch_only", "learned"):
         assert len(list(caches[name].glob("chunk*.npz"))) == -(-1870 // 64)
-    assert 0 < len(list(caches["oracle"].glob("chunk*.npz"))) < -(-561 // 8)
+    assert len(list(caches["oracle"].glob("chunk*.npz"))) == -(-561 // 8)
+    doc = report.read_all(ROOT / "paper")["vision"]
+    assert doc["preset"] == "paper"
 
 
 @pytest.mark.parametrize("obj,chunks", [("cloth", 75), ("rope", 75), ("softbody", 75)])
