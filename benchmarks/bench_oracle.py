@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import statistics
 import sys
 import time
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
 
     vec_s = median_time(lambda: oracle_jit(params, touches, vertices, offsets), args.repeats)
     choice_vec, errors_vec = oracle_jit(params, touches, vertices, offsets)
-    loop_s, choice_loop, max_diff = float("nan"), int(choice_vec), float("nan")
+    loop_s, choice_loop, max_diff = None, int(choice_vec), None     # None: the loop was not run
     if args.loop_repeats > 0:
         # The loop's jitted single reconstruction is compiled by a first full pass (warm-up).
         oracle.candidate_errors_loop(lambda tt: ensemble.belief(params, tt), touches, vertices, offsets)
@@ -209,9 +210,11 @@ def main(argv=None) -> int:
     result = {
         "object": spec.name, "members": members, "budget": args.budget, "candidates": n,
         "variant": args.variant, "draws": int(offsets.shape[-2]), "forward_passes": passes,
-        "device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "estimator": source,
+        "device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()), "host_cpus": os.cpu_count(), "estimator": source,
         "acquisition": acq_source, "oracle_batch_size": args.oracle_batch_size,
-        "oracle_vectorized_s": vec_s, "oracle_loop_s": loop_s, "loop_over_vectorized": loop_s / vec_s,
+        "oracle_vectorized_s": vec_s, "oracle_loop_s": loop_s,
+        "loop_over_vectorized": None if loop_s is None else loop_s / vec_s,
         "learned_step_s": learned_s, "oracle_over_learned": vec_s / learned_s,
         "network_evaluations": {"oracle": passes * members, "learned": members, "learned_mlp_passes": 1},
         "same_choice": int(choice_vec) == choice_loop,
@@ -233,8 +236,10 @@ def main(argv=None) -> int:
         ("setup", f"{spec.name}, {members} members, K={args.budget}, {n} candidates x {result['draws']} draws "
                   f"({args.variant}); {source}"),
         ("oracle step, vectorized", f"{vec_s * 1e3:.2f} ms"),
-        ("oracle step, Python loop", f"{loop_s * 1e3:.1f} ms  ({loop_s / vec_s:.1f}x slower)"),
-        ("same choice / max |diff|", f"{result['same_choice']} / {max_diff:.2e}"),
+        ("oracle step, Python loop", "not run (--loop-repeats 0)" if loop_s is None
+         else f"{loop_s * 1e3:.1f} ms  ({loop_s / vec_s:.1f}x slower)"),
+        ("same choice / max |diff|", "not compared" if loop_s is None
+         else f"{result['same_choice']} / {max_diff:.2e}"),
         ("learned step", f"{learned_s * 1e3:.2f} ms  (oracle {vec_s / learned_s:.1f}x slower)"),
         ("network evaluations", f"oracle {passes * members} member passes, learned {members} + 1 MLP pass"),
         ("floor FLOPs", f"{passes} passes x {pass_flops:.3e} = {flops:.3e} -> {flops / vec_s / 1e9:.1f} GFLOP/s "
@@ -247,7 +252,7 @@ def main(argv=None) -> int:
             rows.append((f"fused {r['tiling']}", f"not compiled: {r['error']}"))
         else:
             rows.append((f"fused {r['tiling']}", f"{r['seconds'] * 1e3:.2f} ms = {r['seconds'] / floor:.1f}x the floor, "
-                         f"{vec_s / r['seconds']:.1f}x faster than vectorized; same choice {r['same_choice']}, "
+                         f"vectorized/fused {vec_s / r['seconds']:.2f}; same choice {r['same_choice']}, "
                          f"max |diff| {r['max_abs_error_difference']:.2e}"))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
