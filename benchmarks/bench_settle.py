@@ -6,12 +6,16 @@ whole settle test (drop, crumple, settle, checks) for each object in turn:
 - `mjx_cold`: MJX-warp, slots [0, W) in one batch: the first call, so Warp's kernels and XLA
   compile inside it (its wall time is reported, not used for the ratios);
 - `mjx_warm`: MJX-warp again, slots [W, 2W): the same compiled program on fresh worlds;
+- `mjx_stream`: MJX-warp's `run`, slots [2W, 2W + S*W) streamed through the same W slots (a slot
+  whose world finishes takes the next one; `--stream-factor` S, default 3), what `jaxtouch
+  simulate --backend mjx` does (its restart program compiled before the clock starts);
 - `c_all_cores`: C MuJoCo on every core of the host (`simulate_c`, one thread per core, as
   `jaxtouch simulate --backend c --workers N`), slots [0, Nc);
 - `c_1core`: C MuJoCo on one thread, slots [0, N1).
 
 Each row: worlds, settled, settle rate, wall seconds, settled configurations per second and
-outcomes; the ratios compare the warm MJX-warp row's settled/s with the C rows'. On the slots
+outcomes; the ratios compare the warm MJX-warp rows' settled/s (plain batch, streamed) with the
+C rows'. On the slots
 that both ran (MJX cold and C all-cores) the per-world agreement is reported too (which
 worlds settled on both, on one only), since a settle rate is what the backends should share
 (self-colliding cloth is chaotic: the same world can settle on one backend and not the other).
@@ -98,15 +102,16 @@ def _print_summary(record: dict) -> None:
     """The side-by-side table of every object in `record`."""
     print(f"\nsettled configurations/s on {record['machine']} ({record['device']}, {record['cpu_count']} cores), "
           f"{record['date']}{' [SMOKE: not a measurement]' if record['smoke'] else ''}")
-    print(f"{'object':9s} {'MJX-warp warm':>22s} {'C all cores':>22s} {'C one core':>22s} {'MJX/C1':>8s} {'MJX/Call':>8s}")
+    print(f"{'object':9s} {'MJX-warp warm':>22s} {'MJX-warp streamed':>22s} {'C all cores':>22s} "
+          f"{'C one core':>22s} {'MJX/C1':>8s} {'MJX/Call':>8s} {'str/C1':>8s} {'str/Call':>8s}")
     for name, res in record["results"].items():
         cells = []
-        for row in ("mjx_warm", "c_all_cores", "c_1core"):
+        for row in ("mjx_warm", "mjx_stream", "c_all_cores", "c_1core"):
             r = res.get(row, {})
             cells.append(f"{r['settled_per_s']:8.3f}/s ({r['settle_rate']:4.0%})" if "settled_per_s" in r else "-")
         ratio = lambda k: f"{res[k]:8.3g}" if k in res else f"{'-':>8s}"  # noqa: E731
-        print(f"{name:9s} {cells[0]:>22s} {cells[1]:>22s} {cells[2]:>22s} "
-              f"{ratio('mjx_warm_over_c_1core')} {ratio('mjx_warm_over_c_all_cores')}")
+        print(f"{name:9s} " + " ".join(f"{c:>22s}" for c in cells) + " "
+              + " ".join(ratio(f"{m}_over_{c}") for m in ("mjx_warm", "mjx_stream") for c in ("c_1core", "c_all_cores")))
 
 
 def _one_process_per_object(args, objects) -> None:
@@ -158,6 +163,8 @@ def main() -> None:
     parser.add_argument("--mjx-worlds", help="per object, e.g. cloth=256,rope=1024 (default: DEFAULTS)")
     parser.add_argument("--c-worlds", help="C worlds on all cores, per object, e.g. cloth=32")
     parser.add_argument("--c1-worlds", help="C worlds on one core, per object, e.g. cloth=6")
+    parser.add_argument("--stream-factor", type=int, default=3,
+                        help="the streamed row runs this many batches' worth of worlds through one batch (0: skip it)")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="threads of the all-cores C row")
     parser.add_argument("--budget-s", type=float, default=560.0, help="skip rows that would end after this")
     parser.add_argument("--smoke", action="store_true", help="a few chunks per world, 2 worlds: a CPU check of the script")
@@ -202,7 +209,8 @@ def main() -> None:
                               settle_speed=10.0)
         scene = build_scene(cfg)
         w, nc, n1 = mjx_n[name], c_n[name], c1_n[name]
-        params = sample_worlds(cfg, scene.rest_positions, 0, np.arange(2 * w), np.zeros(2 * w, np.int64))
+        total = (2 + args.stream_factor) * w
+        params = sample_worlds(cfg, scene.rest_positions, 0, np.arange(total), np.zeros(total, np.int64))
         part = lambda a, b: jax.tree_util.tree_map(lambda x: x[a:b], params)  # noqa: E731
         res = record["results"].setdefault(name, {"config": cfg.to_dict()})
         codes_by = {}
@@ -228,16 +236,21 @@ def main() -> None:
         if "mjx_cold" in codes_by:
             warm_est = res["mjx_cold"]["seconds"] * 0.3 if not args.smoke else 0
             run("mjx_warm", lambda: runner.run_batch(part(w, 2 * w))[1:], w, warm_est)
+            if args.stream_factor > 0:
+                k = args.stream_factor * w
+                runner.warm_up(part(2 * w, 2 * w + k))      # its restart program, compiled untimed
+                run("mjx_stream", lambda: runner.run(part(2 * w, 2 * w + k))[1:], k, warm_est * args.stream_factor)
         c_est = lambda n, k: 0 if args.smoke else n / k * {"cloth": 8.0, "rope": 0.3, "softbody": 2.0}.get(name, 5.0)  # noqa: E731
         run("c_all_cores", lambda: simulate_c(scene, part(0, nc), workers=args.workers)[1:], nc,
             c_est(nc, max(1, min(args.workers, nc))))
         run("c_1core", lambda: simulate_c(scene, part(0, n1), workers=1)[1:], n1, c_est(n1, 1))
 
-        warm = res.get("mjx_warm", {})
-        for row in ("c_1core", "c_all_cores"):
-            c = res.get(row, {})
-            if warm.get("settled_per_s") and c.get("settled_per_s"):
-                res[f"mjx_warm_over_{row}"] = warm["settled_per_s"] / c["settled_per_s"]
+        for mjx_row in ("mjx_warm", "mjx_stream"):
+            m = res.get(mjx_row, {})
+            for row in ("c_1core", "c_all_cores"):
+                c = res.get(row, {})
+                if m.get("settled_per_s") and c.get("settled_per_s"):
+                    res[f"{mjx_row}_over_{row}"] = m["settled_per_s"] / c["settled_per_s"]
         if "mjx_cold" in codes_by and "c_all_cores" in codes_by:
             k = min(w, nc)
             from jaxtouch.sim import status

@@ -34,8 +34,9 @@ def register(subparsers) -> None:
                    help="simulate only configurations START..STOP-1 of the n (a piece of the dataset)")
     p.add_argument("--workers", type=int, default=None, help="C backend threads (default: all cores)")
     p.add_argument("--batch-worlds", "--batch-size", dest="batch_worlds", type=int, default=1024,
-                   help="MJX worlds per compiled batch (default 1024; smaller batches are rounded "
-                   "up to a power of two and filled with spare attempts)")
+                   help="MJX world slots of the compiled batch (default 1024): more worlds stream "
+                   "through them, a finished world's slot taking the next; fewer are rounded up to a "
+                   "power of two, the extra slots filled with spare attempts")
     p.add_argument("--devices", default="auto",
                    help="MJX: devices to split each world batch over, 'auto' (every device JAX sees) or "
                    "a count; one device runs the plain program (default auto)")

@@ -17,9 +17,10 @@ batched Model with an in_axes tree (the mujoco_playground domain-randomization p
 A finished world (settled or failed) keeps its recorded positions and code; its state is
 pinned at the finishing configuration (a blown-up one at its initial state) with zero
 velocity and warm start, so it cannot blow up or flood the shared contact buffer while the
-rest of the batch runs. The host runs the compiled scan in
-segments of `segment_chunks` chunks so it can report progress and stop as soon as every world
-of the batch is finished; the segment function is compiled once per batch size.
+rest of the batch runs. The host runs the compiled scan in segments of `segment_chunks` chunks,
+so it can report progress and, in `run`, hand each slot whose world has finished the next world
+(restarted in place, with its own chunk clock): worlds stream through the batch instead of
+waiting for its slowest one. The segment function is compiled once per batch size.
 
 Several devices (`mesh` with more than one device, `jaxtouch.core.sharding.make_mesh`): the world
 batch is split over the devices with `sharding.shard_worlds` (`jax.shard_map`), each device
@@ -167,18 +168,21 @@ class MjxRunner:
         """Where the worlds run, e.g. 'gpu: NVIDIA H200' ('cpu: cpu' on a CPU); see `core.determinism`."""
         if self.mesh is None:
             self._init = jax.jit(self._init_batch)
+            self._restart = jax.jit(self._restart_batch, donate_argnums=(1,))
             self._advance = jax.jit(self._advance_segment, static_argnames=("length",), donate_argnums=(1,))
         else:
             # Each device: the unpartitioned init / segment on its local worlds (Warp FFI calls
             # cannot be partitioned by XLA); the template and the chunk index are replicated.
             self._init = jax.jit(sharding.shard_worlds(self._init_batch, self.mesh, in_axes=(None, 0)))
+            self._restart = jax.jit(sharding.shard_worlds(self._restart_batch, self.mesh, in_axes=(None, 0, 0, 0)),
+                                    donate_argnums=(1,))
             self._advance = jax.jit(self._advance_sharded, static_argnames=("length",), donate_argnums=(1,))
 
     def capacity(self, n: int) -> int:
-        """Worlds one call of `run` simulates for n pending worlds: whole batches, the last of a
-        bucketed size, every batch a multiple of the device count."""
-        full, rest = divmod(n, self.batch_size)
-        return full * self._batch_worlds(self.batch_size) + (self._batch_worlds(rest) if rest else 0)
+        """Worlds one call of `run` simulates for n pending worlds: n itself beyond one batch
+        (the worlds stream through the batch's slots), else the bucketed size of one batch,
+        whose extra slots take further attempts at no extra cost."""
+        return n if n > self.batch_size else self._batch_worlds(n)
 
     def _batch_worlds(self, n: int) -> int:
         """The compiled size of a batch holding n (<= batch_size) worlds."""
@@ -221,21 +225,25 @@ class MjxRunner:
             quiet=jnp.zeros((b,), jnp.int32),
         )
 
-    def _chunk(self, model, state: BatchState, params, chunk, in_axes) -> BatchState:
-        """One control chunk of every world: grab, chunk_steps physics steps, checks."""
+    def _chunk(self, model, state: BatchState, params, in_axes) -> BatchState:
+        """One control chunk of every world: grab, chunk_steps physics steps, checks.
+
+        Each world keeps its own clock (`state.chunks`, the chunks it has simulated), so a world
+        started later in a slot (`run`'s refills) sees the same grab schedule as one started
+        with the batch."""
         cfg, mjx = self.cfg, self._mjx
         k = self.scene.vertex_dofs
-        t = chunk.astype(jnp.float32) * cfg.chunk_time
+        chunk = state.chunks
         running = state.code == RUNNING
         d = state.data
 
-        def prepare(p, qpos, qvel, warmstart, qpos_final, run):
-            grabbed = qvel.at[:k].set(grab_velocity(p, t, qvel[:k], xp=jnp))
-            grabbed = jnp.where(chunk < cfg.crumple_chunks, grabbed, qvel)
+        def prepare(p, c, qpos, qvel, warmstart, qpos_final, run):
+            grabbed = qvel.at[:k].set(grab_velocity(p, c.astype(jnp.float32) * cfg.chunk_time, qvel[:k], xp=jnp))
+            grabbed = jnp.where(c < cfg.crumple_chunks, grabbed, qvel)
             return jnp.where(run, qpos, qpos_final), jnp.where(run, grabbed, 0.0), jnp.where(run, warmstart, 0.0)
 
         qpos, qvel, warmstart = jax.vmap(prepare)(
-            params, d.qpos, d.qvel, d.qacc_warmstart, state.qpos_final, running)
+            params, chunk, d.qpos, d.qvel, d.qacc_warmstart, state.qpos_final, running)
         d = d.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warmstart)
         step = jax.vmap(mjx.step, in_axes=(in_axes, 0))
         d = jax.lax.fori_loop(0, cfg.chunk_steps, lambda _, dd: step(model, dd), d)
@@ -253,8 +261,8 @@ class MjxRunner:
         settled = counting & (quiet >= cfg.settle_chunks)
         # The same order of checks as backend_c.run_world: the first failing check names the outcome.
         code = jnp.select(
-            [~stable, overflow, escaped, settled],
-            [status.UNSTABLE, status.OVERFLOW, status.ESCAPED, status.OK],
+            [~stable, overflow, escaped, settled, chunk + 1 >= cfg.max_chunks],
+            [status.UNSTABLE, status.OVERFLOW, status.ESCAPED, status.OK, status.UNSETTLED],
             RUNNING,
         ).astype(jnp.int32)
         code = jnp.where(running, code, state.code)
@@ -271,18 +279,39 @@ class MjxRunner:
             quiet=jnp.where(running, quiet, state.quiet),
         )
 
-    def _advance_segment(self, params, state: BatchState, chunk0, length: int) -> BatchState:
+    def _restart_batch(self, template, state: BatchState, params, restart) -> BatchState:
+        """Worlds where `restart` (B,) is set start again from their (new) params' initial
+        state, exactly as `_init_batch` starts them (clock, counters, velocities, warm start,
+        overflow mask and any carried state, e.g. the flex's plastic strain): every per-world
+        field of the Data is taken from a fresh init. The fields all worlds share (the contact
+        buffer, rebuilt at every step) stay as they are."""
+        fresh = self._init_batch(template, params)
+        b = restart.shape[0]
+
+        def pick(new, old, single):
+            per_world = new.ndim >= 1 and new.shape[0] == b and new.shape[1:] == jnp.shape(single)
+            if not per_world:
+                return old
+            return jnp.where(restart.reshape((b,) + (1,) * (new.ndim - 1)), new, old)
+
+        data = jax.tree_util.tree_map(pick, fresh.data, state.data, template)
+        rest = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(restart.reshape((b,) + (1,) * (new.ndim - 1)), new, old),
+            dataclasses.replace(fresh, data=None), dataclasses.replace(state, data=None))
+        return dataclasses.replace(rest, data=data)
+
+    def _advance_segment(self, params, state: BatchState, length: int) -> BatchState:
         model, in_axes = self._batched_model(params)
 
-        def body(s, c):
-            return self._chunk(model, s, params, c, in_axes), None
+        def body(s, _):
+            return self._chunk(model, s, params, in_axes), None
 
-        state, _ = jax.lax.scan(body, state, chunk0 + jnp.arange(length, dtype=jnp.int32))
+        state, _ = jax.lax.scan(body, state, None, length=length)
         return state
 
-    def _advance_sharded(self, params, state: BatchState, chunk0, length: int) -> BatchState:
+    def _advance_sharded(self, params, state: BatchState, length: int) -> BatchState:
         segment = functools.partial(self._advance_segment, length=length)
-        return sharding.shard_worlds(segment, self.mesh, in_axes=(0, 0, None))(params, state, chunk0)
+        return sharding.shard_worlds(segment, self.mesh, in_axes=(0, 0))(params, state)
 
     # ---- host loop -------------------------------------------------------------------
 
@@ -305,22 +334,15 @@ class MjxRunner:
         b = int(params.qpos0.shape[0])
         if b % self.devices:
             raise ValueError(f"a batch of {b} worlds does not split over {self.devices} devices")
-        params = jax.tree_util.tree_map(jnp.asarray, params)
-        params = params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
-            "qpos0", "obstacle_pos", "obstacle_size", "weights", "t0", "duration", "displacement", "lift", "press")})
-        if self.mesh is not None:
-            params = sharding.shard_batch(params, self.mesh)
-        if self.log is not None and b not in self._templates:
-            where = "" if self.mesh is None else f" over {self.devices} devices"
-            self.log(f"{label}compiling for {b} worlds{where} (Warp kernels on first use: ~1 min on a CPU, "
-                     f"~4 min on a cold GPU, then cached in ~/.cache/warp)")
+        params = self._device_params(params)
+        self._log_compile(b, label)
         state = self._init(self._template(b), params)
         done_before = 0
         chunk0 = 0
         start = time.perf_counter()
         while chunk0 < cfg.max_chunks:
             length = min(self.segment_chunks, cfg.max_chunks - chunk0)
-            state = self._advance(params, state, jnp.int32(chunk0), length=length)
+            state = self._advance(params, state, length=length)
             chunk0 += length
             codes = np.asarray(state.code)
             done = int(np.sum(codes != RUNNING))
@@ -341,8 +363,42 @@ class MjxRunner:
         chunks[codes == status.UNSETTLED] = cfg.max_chunks
         return np.asarray(state.positions, np.float64), codes, chunks
 
+    def _shard(self, a):
+        return a if self.mesh is None else sharding.shard_batch(a, self.mesh)
+
+    def _device_params(self, params):
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+        params = params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
+            "qpos0", "obstacle_pos", "obstacle_size", "weights", "t0", "duration", "displacement", "lift", "press")})
+        return self._shard(params)
+
+    def _log_compile(self, b: int, label: str = ""):
+        if self.log is not None and b not in self._templates:
+            where = "" if self.mesh is None else f" over {self.devices} devices"
+            self.log(f"{label}compiling for {b} worlds{where} (Warp kernels on first use: ~1 min on a CPU, "
+                     f"~4 min on a cold GPU, then cached in ~/.cache/warp)")
+
+    def warm_up(self, params) -> None:
+        """Compile the start and restart programs `run` uses for these params' batch size
+        (`run_batch` compiles the segment), without simulating: what a benchmark calls before
+        timing `run`."""
+        n = int(params.qpos0.shape[0])
+        b = self._batch_worlds(min(n, self.batch_size))
+        index = np.minimum(np.arange(b), n - 1)
+        slot_params = self._device_params(jax.tree_util.tree_map(lambda a: np.asarray(a)[index], params))
+        state = self._init(self._template(b), slot_params)
+        state = self._restart(self._template(b), state, slot_params, self._shard(jnp.zeros((b,), bool)))
+        jax.block_until_ready(state.code)
+
     def run(self, params, progress=None):
-        """Simulate a batch of worlds of any size, in compiled batches of bucketed size.
+        """Simulate any number of worlds, streamed through one compiled batch of slots.
+
+        The batch holds min(n, batch_size) worlds (bucketed; extra slots run copies of the
+        first world, whose results are dropped). After every segment of `segment_chunks`
+        chunks, each slot whose world has finished takes the next world and starts it from
+        its initial state (`_restart`), so a slot never idles behind the batch's slowest world
+        while worlds are left; each world keeps its own clock, so its outcome is the one it
+        gets in a batch of its own (`run_batch`) up to float noise.
 
         Args:
           params: batched WorldParams (leading axis = world).
@@ -352,17 +408,45 @@ class MjxRunner:
           (positions (n, N, 3) float64, status codes (n,), chunks simulated (n,)).
         """
         n = int(params.qpos0.shape[0])
-        out = []
-        n_batches = max(1, math.ceil(n / self.batch_size))
-        for i in range(n_batches):
-            lo, hi = i * self.batch_size, min(n, (i + 1) * self.batch_size)
-            size = self._batch_worlds(hi - lo)
-            # Pad with copies of the batch's first world; their results are dropped.
-            index = np.concatenate([np.arange(lo, hi), np.full(size - (hi - lo), lo)])
-            part = jax.tree_util.tree_map(lambda a: a[index], params)
-            label = f"batch {i + 1}/{n_batches} ({hi - lo} worlds in {size}) "
-            x, codes, chunks = self.run_batch(part, progress=None, label=label)
-            if progress is not None:
-                progress(hi - lo)
-            out.append((x[: hi - lo], codes[: hi - lo], chunks[: hi - lo]))
-        return tuple(np.concatenate([o[k] for o in out]) for k in range(3))
+        positions = np.zeros((n,) + tuple(self.scene.rest_positions.shape), np.float64)
+        codes = np.full(n, status.UNSETTLED, np.int64)
+        chunks = np.zeros(n, np.int64)
+        if n == 0:
+            return positions, codes, chunks
+        b = self._batch_worlds(min(n, self.batch_size))
+        host = jax.tree_util.tree_map(np.asarray, params)
+        slot = np.full(b, -1, np.int64)          # the world each slot is simulating, -1: none
+        slot[: min(n, b)] = np.arange(min(n, b))
+        source = np.maximum(slot, 0)             # the world whose params each slot holds
+        started = min(n, b)
+        self._log_compile(b)
+        slot_params = self._device_params(jax.tree_util.tree_map(lambda a: a[source], host))
+        state = self._init(self._template(b), slot_params)
+        finished = 0
+        start = time.perf_counter()
+        while (slot >= 0).any():
+            state = self._advance(slot_params, state, length=self.segment_chunks)
+            code = np.asarray(state.code)
+            done = (slot >= 0) & (code != RUNNING)
+            if done.any():
+                worlds = slot[done]
+                positions[worlds] = np.asarray(state.positions, np.float64)[done]
+                codes[worlds] = code[done]
+                chunks[worlds] = np.asarray(state.chunks)[done]
+                finished += worlds.size
+                if progress is not None:
+                    progress(int(worlds.size))
+                free = np.flatnonzero(done)
+                slot[free] = -1
+                take = free[: n - started]
+                if take.size:
+                    slot[take] = source[take] = np.arange(started, started + take.size)
+                    started += take.size
+                    restart = np.zeros(b, bool)
+                    restart[take] = True
+                    slot_params = self._device_params(jax.tree_util.tree_map(lambda a: a[source], host))
+                    state = self._restart(self._template(b), state, slot_params, self._shard(jnp.asarray(restart)))
+            if self.log is not None:
+                self.log(f"{finished}/{n} finished ({int(np.sum(codes[:started] == status.OK))} settled so far), "
+                         f"{int(np.sum(slot >= 0))} of {b} slots running, {time.perf_counter() - start:.0f}s wall")
+        return positions, codes, chunks

@@ -191,14 +191,16 @@ def check_mjx(out: Path):
 
 def check_simulate(out: Path):
     """The dataset generator itself (`simulate(backend='mjx', mesh=...)`) vs one device: a rope
-    scene cut to 25 chunks, 6 configurations in batches of 8 worlds (2 per device)."""
+    scene cut to 25 chunks, 6 configurations in one batch of 8 worlds on one device, and sharded
+    streamed through 4 slots (1 per device)."""
     from jaxtouch.sim import get_sim_config, simulate
 
     mesh = sharding.make_mesh(sharding.MeshConfig(distributed="off"))
     cfg = get_sim_config("rope").replace(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
     lines = []
     single = simulate("rope", 6, seed=4, backend="mjx", config=cfg, batch_size=8)
-    sharded = simulate("rope", 6, seed=4, backend="mjx", config=cfg, batch_size=8, mesh=mesh, log=lines.append)
+    # Sharded, the 6 worlds stream through 4 slots (one per device): two restart in used slots.
+    sharded = simulate("rope", 6, seed=4, backend="mjx", config=cfg, batch_size=4, mesh=mesh, log=lines.append)
     np.savez(out / "simulate.npz", single_positions=single.positions, sharded_positions=sharded.positions,
              single_split=single.split, sharded_split=sharded.split)
     (out / "simulate.json").write_text(json.dumps({

@@ -195,3 +195,4 @@ def test_sharded_dataset_generation_matches_one_device(sharded_results):
     assert x.shape == (6, 40, 3) and np.all(np.isfinite(x))
     assert np.max(np.abs(x - x.mean(axis=1, keepdims=True))) > 0.1                    # a real rope
     np.testing.assert_allclose(x, arrays["single_positions"], atol=SIM_POSITION_ATOL, rtol=0)
+    assert any("of 4 slots running" in line for line in facts["log"])              # streamed through 4 slots

@@ -327,13 +327,12 @@ def test_spare_attempts_give_the_one_at_a_time_result(monkeypatch):
         def __init__(self, scene, batch_size, log=None, mesh=None):
             self.batch_size = batch_size
 
-        def capacity(self, n):
-            full, rest = divmod(n, self.batch_size)
-            return full * self.batch_size + (backend_mjx.bucket_size(rest, self.batch_size) if rest else 0)
+        def capacity(self, n):                           # as MjxRunner's: a bucket, or n streamed
+            return n if n > self.batch_size else backend_mjx.bucket_size(n, self.batch_size)
 
         def run(self, params, progress=None):
             n = len(params.qpos0)
-            assert n & (n - 1) == 0                      # a power-of-two bucket
+            assert n > self.batch_size or n & (n - 1) == 0     # a power-of-two bucket
             return fake(params)
 
     monkeypatch.setattr(backend_mjx, "MjxRunner", FakeRunner)

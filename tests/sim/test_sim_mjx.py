@@ -6,6 +6,7 @@ MJX-warp compiles its Warp kernels on first use (~40 s on an idle CPU, cached in
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 
@@ -163,6 +164,37 @@ def test_simulate_mjx_equals_c_rope_dataset():
     np.testing.assert_array_equal(ds_mjx.split, ds_c.split)
     assert any("finished" in line for line in lines)                 # per-batch progress lines
     assert np.max(np.abs(ds_c.positions - ds_c.positions.mean(axis=1, keepdims=True))) > 0.1   # a real rope
+
+
+@pytest.mark.timeout(600)
+def test_streamed_worlds_get_what_a_batch_of_their_own_gets():
+    """`run` streams 5 rope worlds through 2 slots: worlds 0 and 3 escape at their first chunk,
+    so their slots take worlds 2 and 4 part-way through the others' schedules. Each world keeps
+    its own clock (the grab schedule depends on it) and starts from a fresh state (the flex's
+    plastic strain included): outcomes and chunks equal C's, positions equal those of a plain
+    batch of the same worlds bit for bit (CPU), and C's within the rope tolerance."""
+    cfg = get_sim_config("rope").replace(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
+    scene = build_scene(cfg)
+    n = 5
+    params = sample_worlds(cfg, scene.rest_positions, seed=4, slots=np.arange(n), attempts=np.zeros(n, int))
+    qpos = params.qpos0.reshape(n, -1, 3).copy()
+    qpos[[0, 3], :, 0] += 2.5 * cfg.scene_bound
+    params = params.replace(qpos0=qpos.reshape(n, -1))
+    told, lines = [], []
+    runner = MjxRunner(scene, batch_size=2, segment_chunks=5, log=lines.append)
+    assert runner.capacity(n) == n and runner.capacity(1) == 1       # streamed: no padding past one batch
+    x, codes, chunks = runner.run(params, progress=told.append)
+    xc, codes_c, chunks_c = backend_c.simulate_c(scene, params, workers=1)
+    np.testing.assert_array_equal(codes, codes_c)
+    np.testing.assert_array_equal(codes, [status.ESCAPED, status.OK, status.OK, status.ESCAPED, status.OK])
+    np.testing.assert_array_equal(chunks, chunks_c)
+    assert sum(told) == n and any("slots running" in line for line in lines)
+    ok = codes == status.OK
+    np.testing.assert_allclose(x[ok], xc[ok], atol=ROPE_TOL, rtol=0)
+    # Worlds 2 and 4 (restarted in a used slot) against a plain batch of the two (same compiled size).
+    xb, codes_b, _ = runner.run_batch(jax.tree_util.tree_map(lambda a: a[np.array([2, 4])], params))
+    np.testing.assert_array_equal(x[[2, 4]], xb)
+    np.testing.assert_array_equal(codes_b, codes[[2, 4]])
 
 
 def test_bucket_sizes():
