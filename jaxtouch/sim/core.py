@@ -58,7 +58,7 @@ def _sampler(cfg: SimConfig, rest_bytes: bytes):
     from jaxtouch.sim.families import sample_world
 
     rest = np.frombuffer(rest_bytes, np.float64).reshape(-1, 3)
-    return jax.jit(jax.vmap(lambda k: sample_world(k, cfg, rest)))
+    return jax.jit(lambda k: sample_world(k, cfg, rest))
 
 
 def resolve_families(cfg: SimConfig, families=None) -> SimConfig:
@@ -103,13 +103,21 @@ def resolve_families(cfg: SimConfig, families=None) -> SimConfig:
 
 def sample_worlds(cfg: SimConfig, rest: np.ndarray, seed: int, slots, attempts):
     """WorldParams (numpy, leading axis = world) of the given (slot, attempt) pairs, drawn from
-    `cfg.families` (held-out families included if the config names them)."""
+    `cfg.families` (held-out families included if the config names them).
+
+    Each world is drawn by its own call of one compiled single-world sampler, so its params
+    are a function of (seed, slot, attempt) alone, to the bit: a vmapped sampler's floats
+    depend on the batch's size in the last bit (XLA picks other kernels), which would make a
+    `--slots` piece or a retry round differ from the same world drawn in another batch. One
+    compile serves every batch size; a warm draw takes well under a millisecond."""
     import jax
 
     from jaxtouch.sim.randomize import world_keys
 
     keys = world_keys(seed, np.asarray(slots), np.asarray(attempts))
-    params = _sampler(cfg, np.ascontiguousarray(rest, np.float64).tobytes())(keys)
+    one = _sampler(cfg, np.ascontiguousarray(rest, np.float64).tobytes())
+    worlds = jax.device_get([one(k) for k in keys])
+    params = jax.tree_util.tree_map(lambda *rows: np.stack(rows), *worlds)
     return jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64 if a.dtype.kind == "f" else a.dtype), params)
 
 

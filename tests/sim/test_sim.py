@@ -310,6 +310,23 @@ def test_show_dataset_png(tmp_path, capsys):
     assert "use .png" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("name", ["rope", "softbody", "cloth"])
+def test_a_worlds_params_do_not_depend_on_the_batch_it_is_drawn_in(name):
+    """A world's params are a function of (seed, slot, attempt) alone, to the bit: drawn in one
+    batch of 12, alone, or in shuffled batches of 4 and 7 (a vmapped sampler differed in the
+    last bit between batch sizes, for every object), so `--slots` pieces and retry rounds draw
+    exactly the worlds one run draws."""
+    cfg = get_sim_config(name)
+    rest = build_scene(cfg).rest_positions
+    slots, attempts = np.arange(100, 112), np.array([0, 1, 2] * 4)
+    whole = jax.tree_util.tree_leaves(sample_worlds(cfg, rest, 5, slots, attempts))
+    order = np.random.default_rng(0).permutation(12)
+    for part in (order[:1], order[1:5], order[5:]):
+        leaves = jax.tree_util.tree_leaves(sample_worlds(cfg, rest, 5, slots[part], attempts[part]))
+        for a, b in zip(leaves, whole):
+            np.testing.assert_array_equal(a, b[part])
+
+
 def test_spare_attempts_give_the_one_at_a_time_result(monkeypatch):
     """A padded MJX batch filled with further attempts picks, per slot, the first attempt that
     settles: the dataset and rejection counts equal those of trying attempts one at a time."""

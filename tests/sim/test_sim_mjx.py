@@ -289,12 +289,14 @@ def test_overflow_mask_bit_rejects_world(softbody, bit, expected):
 
 SETTLE_WORLDS = 8
 """Worlds of the settle-rate comparison (MJX-warp on a CPU is 20-100x slower than one C core)."""
+SETTLE_SEED = 5
 SETTLE_MAX_TIME = 0.8
-"""Step limit of the short rope schedule, seconds: C settles 3 of the 8 seed-0 worlds by it (at
-chunks 89, 95 and 99 of 100), so a world can land on either side of the limit."""
+"""Step limit of the short rope schedule, seconds: C settles 2 of the 8 seed-5 worlds by it (at
+chunks 97 and 87 of 100; seeds 0 to 4 settle 0 or 1), so a world can land on either side of the
+limit."""
 SETTLE_CHUNK_TOL = 2.0
-"""Mean settle chunk of the worlds both backends settle, MJX-warp vs C (measured 0.67: the same 3
-worlds settle on both, at chunks 93, 99, 89 vs 95, 99, 89)."""
+"""Mean settle chunk of the worlds both backends settle, MJX-warp vs C (measured 0: the same 2
+worlds settle on both, at chunks 97 and 87)."""
 
 
 @pytest.mark.timeout(900)
@@ -306,7 +308,7 @@ def test_settle_rates_of_mjx_and_c_agree_on_the_same_seeds():
     cfg = get_sim_config("rope").replace(n_actions=1, crumple_time=0.4, max_time=SETTLE_MAX_TIME)
     scene = build_scene(cfg)
     n = SETTLE_WORLDS
-    params = sample_worlds(cfg, scene.rest_positions, seed=0, slots=np.arange(n), attempts=np.zeros(n, int))
+    params = sample_worlds(cfg, scene.rest_positions, seed=SETTLE_SEED, slots=np.arange(n), attempts=np.zeros(n, int))
     _, codes, chunks = MjxRunner(scene, batch_size=n).run_batch(params)
     _, codes_c, chunks_c = backend_c.simulate_c(scene, params, workers=2)
     p, p_c = np.mean(codes == status.OK), np.mean(codes_c == status.OK)
