@@ -288,16 +288,15 @@ class MjxRunner:
         fresh = self._init_batch(template, params)
         b = restart.shape[0]
 
-        def pick(new, old, single):
-            per_world = new.ndim >= 1 and new.shape[0] == b and new.shape[1:] == jnp.shape(single)
-            if not per_world:
-                return old
+        def select(new, old):
             return jnp.where(restart.reshape((b,) + (1,) * (new.ndim - 1)), new, old)
 
+        def pick(new, old, single):       # a per-world field has the single world's shape after B
+            per_world = new.ndim >= 1 and new.shape[0] == b and new.shape[1:] == jnp.shape(single)
+            return select(new, old) if per_world else old
+
         data = jax.tree_util.tree_map(pick, fresh.data, state.data, template)
-        rest = jax.tree_util.tree_map(
-            lambda new, old: jnp.where(restart.reshape((b,) + (1,) * (new.ndim - 1)), new, old),
-            dataclasses.replace(fresh, data=None), dataclasses.replace(state, data=None))
+        rest = jax.tree_util.tree_map(select, dataclasses.replace(fresh, data=None), dataclasses.replace(state, data=None))
         return dataclasses.replace(rest, data=data)
 
     def _advance_segment(self, params, state: BatchState, length: int) -> BatchState:
@@ -353,24 +352,36 @@ class MjxRunner:
                 ok = int(np.sum(codes == status.OK))
                 self.log(f"{label}t={chunk0 * cfg.chunk_time:.2f}s: {done}/{b} finished ({ok} settled), "
                          f"{time.perf_counter() - start:.0f}s wall")
-            if done == b:
+            if done == b:         # at the latest after max_chunks: the scan times worlds out
                 break
-        codes = np.asarray(state.code).astype(np.int64)
-        if progress is not None and done_before < b:
-            progress(b - done_before)
-        codes[codes == RUNNING] = status.UNSETTLED
-        chunks = np.asarray(state.chunks).astype(np.int64)
-        chunks[codes == status.UNSETTLED] = cfg.max_chunks
-        return np.asarray(state.positions, np.float64), codes, chunks
+        return (np.asarray(state.positions, np.float64), np.asarray(state.code).astype(np.int64),
+                np.asarray(state.chunks).astype(np.int64))
 
     def _shard(self, a):
         return a if self.mesh is None else sharding.shard_batch(a, self.mesh)
 
-    def _device_params(self, params):
+    @staticmethod
+    def _f32_params(params):
+        """params as device arrays, the float fields in float32 (what the scan reads)."""
         params = jax.tree_util.tree_map(jnp.asarray, params)
-        params = params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
+        return params.replace(**{k: getattr(params, k).astype(jnp.float32) for k in (
             "qpos0", "obstacle_pos", "obstacle_size", "weights", "t0", "duration", "displacement", "lift", "press")})
-        return self._shard(params)
+
+    def _device_params(self, params):
+        return self._shard(self._f32_params(params))
+
+    def _slots(self, params):
+        """`run`'s start: (every world's params on the device, the world each of the batch's
+        slots starts with (-1: a padding slot), the world whose params each slot holds)."""
+        n = int(params.qpos0.shape[0])
+        b = self._batch_worlds(min(n, self.batch_size))
+        slot = np.full(b, -1, np.int64)
+        slot[: min(n, b)] = np.arange(min(n, b))
+        return self._f32_params(params), slot, np.maximum(slot, 0)      # padding: copies of world 0
+
+    def _gather(self, every, source):
+        """The slots' params: rows `source` of every world's device params, split over the devices."""
+        return self._shard(jax.tree_util.tree_map(lambda a: a[source], every))
 
     def _log_compile(self, b: int, label: str = ""):
         if self.log is not None and b not in self._templates:
@@ -382,10 +393,9 @@ class MjxRunner:
         """Compile the start and restart programs `run` uses for these params' batch size
         (`run_batch` compiles the segment), without simulating: what a benchmark calls before
         timing `run`."""
-        n = int(params.qpos0.shape[0])
-        b = self._batch_worlds(min(n, self.batch_size))
-        index = np.minimum(np.arange(b), n - 1)
-        slot_params = self._device_params(jax.tree_util.tree_map(lambda a: np.asarray(a)[index], params))
+        every, slot, source = self._slots(params)
+        b = slot.size
+        slot_params = self._gather(every, source)
         state = self._init(self._template(b), slot_params)
         state = self._restart(self._template(b), state, slot_params, self._shard(jnp.zeros((b,), bool)))
         jax.block_until_ready(state.code)
@@ -413,14 +423,11 @@ class MjxRunner:
         chunks = np.zeros(n, np.int64)
         if n == 0:
             return positions, codes, chunks
-        b = self._batch_worlds(min(n, self.batch_size))
-        host = jax.tree_util.tree_map(np.asarray, params)
-        slot = np.full(b, -1, np.int64)          # the world each slot is simulating, -1: none
-        slot[: min(n, b)] = np.arange(min(n, b))
-        source = np.maximum(slot, 0)             # the world whose params each slot holds
+        every, slot, source = self._slots(params)    # slot: the world each slot simulates, -1: none
+        b = slot.size
         started = min(n, b)
         self._log_compile(b)
-        slot_params = self._device_params(jax.tree_util.tree_map(lambda a: a[source], host))
+        slot_params = self._gather(every, source)
         state = self._init(self._template(b), slot_params)
         finished = 0
         start = time.perf_counter()
@@ -444,7 +451,7 @@ class MjxRunner:
                     started += take.size
                     restart = np.zeros(b, bool)
                     restart[take] = True
-                    slot_params = self._device_params(jax.tree_util.tree_map(lambda a: a[source], host))
+                    slot_params = self._gather(every, source)
                     state = self._restart(self._template(b), state, slot_params, self._shard(jnp.asarray(restart)))
             if self.log is not None:
                 self.log(f"{finished}/{n} finished ({int(np.sum(codes[:started] == status.OK))} settled so far), "

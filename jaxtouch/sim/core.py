@@ -117,8 +117,8 @@ def sample_worlds(cfg: SimConfig, rest: np.ndarray, seed: int, slots, attempts):
     keys = world_keys(seed, np.asarray(slots), np.asarray(attempts))
     one = _sampler(cfg, np.ascontiguousarray(rest, np.float64).tobytes())
     worlds = jax.device_get([one(k) for k in keys])
-    params = jax.tree_util.tree_map(lambda *rows: np.stack(rows), *worlds)
-    return jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64 if a.dtype.kind == "f" else a.dtype), params)
+    return jax.tree_util.tree_map(
+        lambda *rows: np.stack(rows).astype(np.float64 if rows[0].dtype.kind == "f" else rows[0].dtype), *worlds)
 
 
 def _version(dist: str) -> str:

@@ -38,6 +38,11 @@ SOFTBODY_TOL = 2e-6
 
 WORLDS = 2
 
+ROPE_ACCEPT_AFTER_CRUMPLE = dict(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
+"""A rope schedule of 25 chunks of 8 steps (falls, throws, floor and obstacle contact) whose huge
+settle speed accepts each world right after the crumple phase, so both backends stop at the
+same chunk."""
+
 
 def _setup(name, **changes):
     # The drop family (in any orientation): the worlds these tolerances were measured on. In the
@@ -139,10 +144,8 @@ def test_failed_world_is_flagged_and_isolated(softbody):
 
 @pytest.mark.timeout(600)
 def test_simulate_mjx_equals_c_rope_dataset():
-    # The whole pipeline on both backends from the same seed: 25 chunks of 8 steps (falls,
-    # throws, floor and obstacle contact); a huge settle speed accepts each world right after
-    # the crumple phase so both stop at the same chunk.
-    cfg = get_sim_config("rope").replace(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
+    # The whole pipeline on both backends from the same seed.
+    cfg = get_sim_config("rope").replace(**ROPE_ACCEPT_AFTER_CRUMPLE)
     lines = []
     ds_mjx = simulate("rope", WORLDS, seed=4, backend="mjx", config=cfg, batch_size=WORLDS, log=lines.append)
     ds_c = simulate("rope", WORLDS, seed=4, backend="c", config=cfg, workers=1)
@@ -173,7 +176,7 @@ def test_streamed_worlds_get_what_a_batch_of_their_own_gets():
     its own clock (the grab schedule depends on it) and starts from a fresh state (the flex's
     plastic strain included): outcomes and chunks equal C's, positions equal those of a plain
     batch of the same worlds bit for bit (CPU), and C's within the rope tolerance."""
-    cfg = get_sim_config("rope").replace(crumple_time=0.2, max_time=0.4, settle_speed=1e3, settle_chunks=1)
+    cfg = get_sim_config("rope").replace(**ROPE_ACCEPT_AFTER_CRUMPLE)
     scene = build_scene(cfg)
     n = 5
     params = sample_worlds(cfg, scene.rest_positions, seed=4, slots=np.arange(n), attempts=np.zeros(n, int))
