@@ -40,6 +40,9 @@ def register(subparsers) -> None:
     p.add_argument("--devices", default="auto",
                    help="MJX: devices to split each world batch over, 'auto' (every device JAX sees) or "
                    "a count; one device runs the plain program (default auto)")
+    p.add_argument("--mjx-iterations", type=int, default=None, metavar="N",
+                   help="MJX: most constraint-solver iterations per step (default: the object's config, "
+                   "SimConfig.mjx_iterations; 100 is MuJoCo's converged default); C always runs MuJoCo's")
     p.add_argument("--family", action="append", default=None, metavar="NAME",
                    help="scene family to draw every world from (repeat for an equal mix; default: the "
                    "object's training mixture). A held-out family (edge) makes an out-of-distribution "
@@ -62,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from jaxtouch.sim.config import get_sim_config
     from jaxtouch.sim.core import resolve_backend
 
-    require_positive(args, "n", "batch_worlds", "workers")
+    require_positive(args, "n", "batch_worlds", "workers", "mjx_iterations")
     heldout = set(get_sim_config(args.object).heldout_families)
     only_heldout = bool(args.family) and set(args.family) <= heldout
     if args.test_fraction is None:
@@ -79,13 +82,16 @@ def run(args: argparse.Namespace) -> int:
         from jaxtouch.core import sharding
 
         mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
+    config = None
+    if args.mjx_iterations is not None:
+        config = get_sim_config(args.object).replace(mjx_iterations=args.mjx_iterations)
     report = SimReport()
     with tqdm(total=max(hi - lo, 0), desc=f"simulate {args.object}", unit="world", file=sys.stderr) as bar:
         dataset = simulate(
             args.object, args.n, args.seed, args.backend, slots=args.slots, workers=args.workers,
             batch_size=args.batch_worlds, test_fraction=args.test_fraction, progress=bar.update,
             report=report, log=lambda line: tqdm.write(line, file=sys.stderr), mesh=mesh,
-            families=tuple(args.family) if args.family else None,
+            families=tuple(args.family) if args.family else None, config=config,
         )
     path = save_dataset(dataset, args.out)
     print(f"wrote {path}: {len(dataset)} {args.object} configurations {lo}:{hi} of {args.n} "

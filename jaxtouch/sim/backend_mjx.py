@@ -152,6 +152,9 @@ class MjxRunner:
         if self.cfg.mjx_solver not in solvers:
             raise ValueError(f"unknown mjx_solver {self.cfg.mjx_solver!r}: expected one of {sorted(solvers)}")
         self._mj_model.opt.solver = solvers[self.cfg.mjx_solver]
+        if self.cfg.mjx_iterations < 1:
+            raise ValueError(f"mjx_iterations must be at least 1, got {self.cfg.mjx_iterations}")
+        self._mj_model.opt.iterations = self.cfg.mjx_iterations
         mx = mjx.put_model(self._mj_model, impl="warp")
         # Overflows are read from the per-world mask and rejected; the kernels' printf for
         # every step of an overflowing world would only flood the log.

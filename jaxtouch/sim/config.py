@@ -100,6 +100,14 @@ class SimConfig:
     the flex objects with hundreds of dofs CG is the faster of the two: 400-vertex cloth (nv = 1200)
     on the 2-core CPU, one world, 20 steps, 10.4 vs 1.0 steps/s from a crumpled state with ~400
     contacts and 41 vs 3.9 world-steps/s in free fall (`benchmarks/bench_sim.py --mjx-solvers`)."""
+    mjx_iterations: int = 100
+    """Most constraint-solver iterations per step of the MJX-warp backend (MuJoCo's default, 100;
+    C MuJoCo keeps the default). MuJoCo Warp iterates a batch until its last world converges (a
+    converged world skips the work), so the slowest world of a batch sets every world's step time.
+    The cloth caps its CG at 20 (in a settle, C's CG needs a mean 23-48 per step, up to 100): on an
+    H100, 1,024 worlds, 15.6 settled/s against 9.65 at 100, the settle rate and mean settle time
+    unchanged (77.5 vs 76.7 %, 3.51 vs 3.49 s); on a cloth folded in half MJX-warp then stays
+    within 1.2 mm of C's Newton over 10 steps (0.02 mm at 100). docs/simulation.md has the rest."""
 
     @property
     def n_vertices(self) -> int:
@@ -145,7 +153,7 @@ SIM_CONFIGS: dict[str, SimConfig] = {
         selfcollide=True, friction=0.8, timestep=0.002, chunk_steps=4, crumple_time=2.4,
         max_time=5.0, settle_speed=0.03, settle_chunks=12, n_actions=3, action_kind="fold",
         obstacle_prob=1.0, drop_height=(0.05, 0.25),
-        max_tilt=0.5, offset=0.12, scene_bound=2.0, naconmax=8000, njmax=24000, mjx_solver="cg",
+        max_tilt=0.5, offset=0.12, scene_bound=2.0, naconmax=8000, njmax=24000, mjx_solver="cg", mjx_iterations=20,
         families=SCENE_MIXTURES["cloth"], heldout_families=HELDOUT_FAMILIES, flip_prob=0.5,
     ),
     "rope": SimConfig(

@@ -125,6 +125,13 @@ def test_simulate_bad_slots_print_no_progress_bar(tmp_path, capsys):
     assert status == 2 and "--slots 3:2" in one_error_line(err)  # one line: no empty bar before it
 
 
+def test_simulate_refuses_a_zero_mjx_iteration_cap(tmp_path, capsys):
+    status, _, err = run_cli(capsys, "simulate", "--object", "cloth", "--n", 2, "--mjx-iterations", 0,
+                             "--out", tmp_path / "x.npz")
+    assert status == 2 and "--mjx-iterations" in one_error_line(err)
+    assert entries(tmp_path) == []
+
+
 # ------------------------------------------------------------------ multi-file output, whole
 
 

@@ -101,6 +101,15 @@ def test_mjx_cg_matches_c_newton_in_floor_contact(cloth):
     assert np.max(np.linalg.norm(x - start, axis=-1)) > 1e-4         # the contacts pushed it
 
 
+def test_mjx_iterations_caps_the_mjx_solver_only():
+    scene = build_scene(get_sim_config("softbody").replace(mjx_iterations=7))
+    runner = MjxRunner(scene, batch_size=1)
+    assert runner._mj_model.opt.iterations == 7 and int(runner.model.opt.iterations) == 7
+    assert scene.model().opt.iterations == 100          # C MuJoCo's model keeps MuJoCo's default
+    with pytest.raises(ValueError, match="mjx_iterations must be at least 1, got 0"):
+        MjxRunner(build_scene(get_sim_config("softbody").replace(mjx_iterations=0)), batch_size=1)
+
+
 def test_unknown_mjx_solver_is_refused():
     scene = build_scene(get_sim_config("rope").replace(mjx_solver="sor"))
     with pytest.raises(ValueError, match="unknown mjx_solver 'sor'"):
@@ -251,6 +260,40 @@ def test_mjx_warp_keeps_every_cloth_self_contact_of_c():
     assert n - mjx_self == d.ncon - c_self == 200                     # floor: one per lower vertex
     assert int(np.asarray(dx._impl.overflow).ravel()[0]) == 0         # nothing dropped at naconmax
     # (4,440 broadphase pairs: at naconmax 4,000 the BROADPHASE bit is set and 139 contacts are lost.)
+
+
+@pytest.mark.timeout(600)
+def test_the_cloths_capped_cg_stays_near_c_newton_on_a_folded_cloth():
+    """The cloth caps MJX-warp's CG at `mjx_iterations` (20) for speed. On a cloth folded in half
+    (1,268 self-contacts, the hardest case) every step uses the whole cap, and over 10 steps the
+    capped solve stays within 3 mm of C MuJoCo's Newton (measured 1.2 mm; at 100 iterations
+    0.02 mm): an approximate contact solve, not a broken one."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco import mjx
+
+    cfg = get_sim_config("cloth")
+    assert cfg.mjx_iterations == 20
+    scene = build_scene(cfg)
+    qpos = _folded_cloth(scene)
+    m = scene.model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    mujoco.mj_step(m, d, nstep=10)
+
+    runner = MjxRunner(scene, batch_size=1)
+    dx = mjx.make_data(runner._mj_model, impl="warp", naconmax=cfg.naconmax, njmax=cfg.njmax)
+    dx = mjx.forward(runner.model, dx.replace(qpos=jnp.asarray(qpos, jnp.float32)))
+    step = jax.jit(mjx.step)
+    iterations = []
+    for _ in range(10):
+        dx = step(runner.model, dx)
+        iterations.append(int(np.asarray(dx._impl.solver_niter).ravel()[0]))
+    assert iterations == [20] * 10                                   # the cap binds at every step
+    gap = np.linalg.norm(np.asarray(dx._impl.flexvert_xpos) - d.flexvert_xpos, axis=-1)
+    assert 1e-5 < gap.max() < 3e-3
 
 
 def test_overflow_bits_split_into_buffer_and_badqacc():
