@@ -13,6 +13,9 @@ whole settle test (drop, crumple, settle, checks) for each object in turn:
   `jaxtouch simulate --backend c --workers N`), slots [0, Nc);
 - `c_1core`: C MuJoCo on one thread, slots [0, N1).
 
+The C rows run first (short, nothing to compile), then the MJX-warp rows. `--set FIELD=VALUE`
+overrides a `SimConfig` field (e.g. `--set mjx_iterations=50`), recorded under `overrides`.
+
 Each row: worlds, settled, settle rate, wall seconds, settled configurations per second and
 outcomes; the ratios compare the warm MJX-warp rows' settled/s (plain batch, streamed) with the
 C rows'. On the slots
@@ -58,6 +61,21 @@ def _sizes(text: str | None, default: dict) -> dict:
             name, value = item.split("=")
             out[name] = int(value)
     return out
+
+
+def _override(cfg, items):
+    """cfg with each FIELD=VALUE of `items` set, the value cast to the field's type."""
+    changes = {}
+    for item in items:
+        field, sep, value = item.partition("=")
+        if not sep or not hasattr(cfg, field):
+            raise SystemExit(f"bench_settle: --set {item!r}: expected FIELD=VALUE with a SimConfig field")
+        kind = type(getattr(cfg, field))
+        try:
+            changes[field] = kind(value) if kind is not bool else value.lower() in ("1", "true", "yes")
+        except ValueError:
+            raise SystemExit(f"bench_settle: --set {item!r}: {value!r} is not a {kind.__name__}") from None
+    return cfg.replace(**changes)
 
 
 def _row(codes, chunks, seconds, cfg) -> dict:
@@ -135,6 +153,8 @@ def _one_process_per_object(args, objects) -> None:
                             ("--c1-worlds", args.c1_worlds)):
             if value:
                 cmd += [flag, value]
+        for item in args.set:
+            cmd += ["--set", item]
         if args.smoke:
             cmd.append("--smoke")
         rc = subprocess.run(cmd).returncode
@@ -167,6 +187,8 @@ def main() -> None:
                         help="the streamed row runs this many batches' worth of worlds through one batch (0: skip it)")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="threads of the all-cores C row")
     parser.add_argument("--budget-s", type=float, default=560.0, help="skip rows that would end after this")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a SimConfig field of every object, e.g. mjx_iterations=50 (repeatable)")
     parser.add_argument("--smoke", action="store_true", help="a few chunks per world, 2 worlds: a CPU check of the script")
     parser.add_argument("--out", required=True, help="JSON record, rewritten after every row")
     args = parser.parse_args()
@@ -192,7 +214,7 @@ def main() -> None:
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "device": f"{device.platform}: {device.device_kind}", "cpu_count": os.cpu_count(),
         "workers": args.workers, "load_avg_1min": os.getloadavg()[0], "versions": _versions(),
-        "smoke": bool(args.smoke), "results": {},
+        "smoke": bool(args.smoke), "overrides": list(args.set), "results": {},
     }
 
     def save():
@@ -203,7 +225,7 @@ def main() -> None:
 
     save()
     for name in objects:
-        cfg = get_sim_config(name)
+        cfg = _override(get_sim_config(name), args.set)
         if args.smoke:
             cfg = cfg.replace(crumple_time=4 * cfg.chunk_time, max_time=8 * cfg.chunk_time, settle_chunks=2,
                               settle_speed=10.0)
@@ -230,6 +252,12 @@ def main() -> None:
                   f"in {r['seconds']:7.1f} s: {r['settled_per_s']:8.3f} settled/s", flush=True)
             save()
 
+        # C first: short, nothing to compile, so a cut-off call still has the reference rows
+        c_est = lambda n, k: 0 if args.smoke else n / k * {"cloth": 8.0, "rope": 0.3, "softbody": 2.0}.get(name, 5.0)  # noqa: E731
+        run("c_all_cores", lambda: simulate_c(scene, part(0, nc), workers=args.workers)[1:], nc,
+            # C first: short, nothing to compile, so a cut-off call still has the reference rows
+        c_est(nc, max(1, min(args.workers, nc))))
+        run("c_1core", lambda: simulate_c(scene, part(0, n1), workers=1)[1:], n1, c_est(n1, 1))
         runner = MjxRunner(scene, batch_size=w)
         est = {"cloth": 240, "rope": 40, "softbody": 90}.get(name, 120) if not args.smoke else 0
         run("mjx_cold", lambda: runner.run_batch(part(0, w))[1:], w, est)
@@ -239,11 +267,10 @@ def main() -> None:
             if args.stream_factor > 0:
                 k = args.stream_factor * w
                 runner.warm_up(part(2 * w, 2 * w + k))      # its restart program, compiled untimed
-                run("mjx_stream", lambda: runner.run(part(2 * w, 2 * w + k))[1:], k, warm_est * args.stream_factor)
-        c_est = lambda n, k: 0 if args.smoke else n / k * {"cloth": 8.0, "rope": 0.3, "softbody": 2.0}.get(name, 5.0)  # noqa: E731
-        run("c_all_cores", lambda: simulate_c(scene, part(0, nc), workers=args.workers)[1:], nc,
-            c_est(nc, max(1, min(args.workers, nc))))
-        run("c_1core", lambda: simulate_c(scene, part(0, n1), workers=1)[1:], n1, c_est(n1, 1))
+                # about a plain batch's time per batch of worlds (measured: 3 x 1,024 cloth worlds
+                # 254 s, one batch 81 s, H100), and the cold row's 0.3 where the warm one was skipped
+                per_batch = res.get("mjx_warm", {}).get("seconds", warm_est)
+                run("mjx_stream", lambda: runner.run(part(2 * w, 2 * w + k))[1:], k, per_batch * args.stream_factor)
 
         for mjx_row in ("mjx_warm", "mjx_stream"):
             m = res.get(mjx_row, {})
