@@ -255,8 +255,7 @@ def main() -> None:
         # C first: short, nothing to compile, so a cut-off call still has the reference rows
         c_est = lambda n, k: 0 if args.smoke else n / k * {"cloth": 8.0, "rope": 0.3, "softbody": 2.0}.get(name, 5.0)  # noqa: E731
         run("c_all_cores", lambda: simulate_c(scene, part(0, nc), workers=args.workers)[1:], nc,
-            # C first: short, nothing to compile, so a cut-off call still has the reference rows
-        c_est(nc, max(1, min(args.workers, nc))))
+            c_est(nc, max(1, min(args.workers, nc))))
         run("c_1core", lambda: simulate_c(scene, part(0, n1), workers=1)[1:], n1, c_est(n1, 1))
         runner = MjxRunner(scene, batch_size=w)
         est = {"cloth": 240, "rope": 40, "softbody": 90}.get(name, 120) if not args.smoke else 0
@@ -267,8 +266,8 @@ def main() -> None:
             if args.stream_factor > 0:
                 k = args.stream_factor * w
                 runner.warm_up(part(2 * w, 2 * w + k))      # its restart program, compiled untimed
-                # about a plain batch's time per batch of worlds (measured: 3 x 1,024 cloth worlds
-                # 254 s, one batch 81 s, H100), and the cold row's 0.3 where the warm one was skipped
+                # a plain batch's time per batch of worlds (3 x 1,024 cloth worlds took 254 s, one
+                # batch 81 s, on an H100)
                 per_batch = res.get("mjx_warm", {}).get("seconds", warm_est)
                 run("mjx_stream", lambda: runner.run(part(2 * w, 2 * w + k))[1:], k, per_batch * args.stream_factor)
 
