@@ -84,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
         mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
     config = None
     if args.mjx_iterations is not None:
+        if resolve_backend(args.backend) != "mjx":
+            raise SimulationError("--mjx-iterations sets the MJX-warp solver: use it with --backend mjx "
+                                  "(C MuJoCo runs its own Newton solver)")
         config = get_sim_config(args.object).replace(mjx_iterations=args.mjx_iterations)
     report = SimReport()
     with tqdm(total=max(hi - lo, 0), desc=f"simulate {args.object}", unit="world", file=sys.stderr) as bar:

@@ -125,11 +125,30 @@ def test_simulate_bad_slots_print_no_progress_bar(tmp_path, capsys):
     assert status == 2 and "--slots 3:2" in one_error_line(err)  # one line: no empty bar before it
 
 
-def test_simulate_refuses_a_zero_mjx_iteration_cap(tmp_path, capsys):
+def test_simulate_refuses_a_zero_mjx_iteration_cap_and_a_cap_for_c(tmp_path, capsys):
     status, _, err = run_cli(capsys, "simulate", "--object", "cloth", "--n", 2, "--mjx-iterations", 0,
                              "--out", tmp_path / "x.npz")
     assert status == 2 and "--mjx-iterations" in one_error_line(err)
+    status, _, err = run_cli(capsys, "simulate", "--object", "cloth", "--n", 2, "--mjx-iterations", 20,
+                             "--backend", "c", "--out", tmp_path / "x.npz")
+    assert status == 2 and "use it with --backend mjx" in one_error_line(err)
     assert entries(tmp_path) == []
+
+
+def test_simulate_hands_the_mjx_iteration_cap_to_the_simulation(tmp_path, capsys, monkeypatch):
+    import jaxtouch.sim
+
+    seen = {}
+
+    def fake_simulate(object_name, n, seed, backend, *, config=None, **kwargs):
+        seen.update(backend=backend, config=config)
+        return data.synthetic(object_name, n)
+
+    monkeypatch.setattr(jaxtouch.sim, "simulate", fake_simulate)
+    status, _, _ = run_cli(capsys, "simulate", "--object", "cloth", "--n", 2, "--backend", "mjx",
+                           "--mjx-iterations", 7, "--out", tmp_path / "x.npz")
+    assert status == 0 and seen["backend"] == "mjx" and seen["config"].mjx_iterations == 7
+    assert seen["config"].replace(mjx_iterations=20) == jaxtouch.sim.get_sim_config("cloth")
 
 
 # ------------------------------------------------------------------ multi-file output, whole
