@@ -6,7 +6,8 @@
 # (carry it back as .wcache/warpcache.tgz and a fresh machine skips the compile).
 # STAGES=settle runs benchmarks/bench_settle.py instead: settled configurations/s of MJX-warp on the
 # card vs C MuJoCo on one core and on all cores, cloth, rope and soft body, in one process
-# ($B/settle.json, rewritten after every row; SETTLE_ARGS are appended).
+# ($B/settle.json, rewritten after every row; SETTLE_ARGS are appended, e.g. SETTLE_ARGS="--objects
+# cloth --mjx-worlds cloth=1024 --set mjx_iterations=100" for the cloth at MuJoCo's converged solver).
 # Needs the pinned MuJoCo 4.2 stack: the .gpu3 calls of tools/gpu_host/stage3.sh (p1, p2, then p3
 # with this script).
 source tools/gpu_host/env.sh
