@@ -8,9 +8,11 @@ the same seed and slots simulated with C's Newton (what the shipped sets use), i
 severity, area ratio, face-down, per-vertex statistics). On the card itself the question is
 answered by `backend_agreement.py` on a MJX-warp set (tools/gpu_host/regenerate.sh).
 
-    python experiments/cg_cap_proxy.py --n 96 --caps 20,100 --out results/cg_cap
+    python experiments/cg_cap_proxy.py --n 96 --caps 20,100 --out results/cg_cap/seed0
+    python experiments/cg_cap_proxy.py --n 96 --seed 1 --caps 20 --out results/cg_cap/seed1
 
-Writes <out>/<solver>.npz for each solver and <out>/agreement.json.
+Writes <out>/<solver>.npz for each solver (resumable: a finished one is kept) and <out>/agreement.json
+(only the JSON is committed).
 """
 
 import argparse
