@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from jaxtouch.sim.core import resolve_backend
 
     require_positive(args, "n", "batch_worlds", "workers", "mjx_iterations")
-    heldout = set(get_sim_config(args.object).heldout_families)
+    cfg = get_sim_config(args.object)
+    heldout = set(cfg.heldout_families)
     only_heldout = bool(args.family) and set(args.family) <= heldout
     if args.test_fraction is None:
         args.test_fraction = 1.0 if only_heldout else 0.2
@@ -77,17 +78,18 @@ def run(args: argparse.Namespace) -> int:
     lo, hi = args.slots if args.slots is not None else (0, args.n)
     if not 0 <= lo < hi <= args.n:  # here, before the progress bar is drawn
         raise SimulationError(f"--slots {lo}:{hi} must satisfy 0 <= START < STOP <= --n {args.n}")
+    backend = resolve_backend(args.backend)
+    config = None
+    if args.mjx_iterations is not None:
+        if backend != "mjx":
+            raise SimulationError("--mjx-iterations sets the MJX-warp solver: use it with --backend mjx "
+                                  "(C MuJoCo runs its own Newton solver)")
+        config = cfg.replace(mjx_iterations=args.mjx_iterations)
     mesh = None
-    if resolve_backend(args.backend) == "mjx":
+    if backend == "mjx":
         from jaxtouch.core import sharding
 
         mesh = sharding.make_mesh(sharding.MeshConfig.parse(args.devices))
-    config = None
-    if args.mjx_iterations is not None:
-        if resolve_backend(args.backend) != "mjx":
-            raise SimulationError("--mjx-iterations sets the MJX-warp solver: use it with --backend mjx "
-                                  "(C MuJoCo runs its own Newton solver)")
-        config = get_sim_config(args.object).replace(mjx_iterations=args.mjx_iterations)
     report = SimReport()
     with tqdm(total=max(hi - lo, 0), desc=f"simulate {args.object}", unit="world", file=sys.stderr) as bar:
         dataset = simulate(

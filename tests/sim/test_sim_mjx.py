@@ -268,7 +268,6 @@ def test_the_cloths_capped_cg_stays_near_c_newton_on_a_folded_cloth():
     (1,268 self-contacts, the hardest case) every step uses the whole cap, and over 10 steps the
     capped solve stays within 3 mm of C MuJoCo's Newton (measured 1.2 mm; at 100 iterations
     0.02 mm): an approximate contact solve, not a broken one."""
-    import jax
     import jax.numpy as jnp
     import mujoco
     from mujoco import mjx
