@@ -22,4 +22,4 @@ case ${1:-} in
   *)   echo "usage: [SLIM_DIRS='dir ...'] $0 on|off" >&2; exit 2 ;;
 esac
 # The size a call would copy (files deleted but still in the index do not count, nor fail it).
-git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 || true
+git ls-files -z | xargs -0 stat -c %s 2>/dev/null | awk '{s += $1} END {printf "%.1f MiB tracked\n", s / 1048576}' || true
