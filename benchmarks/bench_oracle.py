@@ -11,8 +11,11 @@ Four ways:
   vectorized  one jitted program, vmap over all N candidates x D draws (`oracle.candidate_errors`)
   fused       the same errors with the estimator's per-vertex tail as one Pallas kernel over every
               candidate x draw x member (`impl='fused'`, `jaxtouch.estimator.fused`), timed for
-              each kernel tiling of `--fused-tilings` (rows per program x warps); GPU only by
+              each kernel tiling of `--fused-tilings` (rows per program x warps x hidden
+              columns per slice); GPU only by
               default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
+  split       the fused path's split model (touch-independent query work once, values folded into
+              the output projection) with its tail in plain XLA (`tail='reference'`), no kernel
   loop        a Python loop over candidates and draws, each a jitted single reconstruction
               (`oracle.candidate_errors_loop`), the same arithmetic (`--loop-repeats 0` skips it)
   learned     one jitted program: one ensemble belief + features + MLP over the N candidates
@@ -83,8 +86,11 @@ def main(argv=None) -> int:
     p.add_argument("--ceiling-size", type=int, default=None, help="matmul size for the FLOP ceiling")
     p.add_argument("--fused", default="auto", choices=("auto", "on", "off"),
                    help="time the fused oracle (auto: on a GPU only)")
-    p.add_argument("--fused-tilings", default="32x4,64x4,64x8,128x4,128x8",
-                   help="comma-separated ROWSxWARPS kernel tilings of the fused oracle to time")
+    p.add_argument("--fused-tilings", default="128x8x64,128x4x64,128x8x32,128x8x128,64x4x64",
+                   help="comma-separated ROWSxWARPSxCHUNK kernel tilings of the fused oracle to time "
+                        "(vertex rows and Triton warps per program, hidden columns per slice)")
+    p.add_argument("--split", action="store_true",
+                   help="also time the split model with its tail in plain XLA (the fused path without its kernel)")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
 
@@ -131,9 +137,15 @@ def main(argv=None) -> int:
         errors = oracle.candidate_errors(functools.partial(ensemble.belief, p), t, v, e, batch_size)
         return choose(-errors, t.touched(n)), errors
 
-    def fused_step(p, t, v, e, rows, warps):
+    def fused_step(p, t, v, e, rows, warps, chunk):
         errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
-                                               args.oracle_batch_size, block_rows=rows, num_warps=warps)
+                                               args.oracle_batch_size, block_rows=rows, num_warps=warps,
+                                               chunk=chunk)
+        return choose(-errors, t.touched(n)), errors
+
+    def split_step(p, t, v, e):
+        errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
+                                               args.oracle_batch_size, tail="reference")
         return choose(-errors, t.touched(n)), errors
 
     def learned_step(p, ap, t):
@@ -181,12 +193,19 @@ def main(argv=None) -> int:
         choice_loop = int(np.argmin(np.where(touched, np.inf, errors_loop)))
         max_diff = float(np.max(np.abs(np.asarray(errors_vec) - errors_loop)))
     learned_s = median_time(lambda: learned_jit(params, acq_params, touches), args.repeats)
+    split_s, split_same, split_diff = None, None, None
+    if args.split:
+        split_jit = jax.jit(split_step)
+        split_s = median_time(lambda: split_jit(params, touches, vertices, offsets), args.repeats)
+        choice_s, errors_s = split_jit(params, touches, vertices, offsets)
+        split_same = int(choice_s) == int(choice_vec)
+        split_diff = float(jnp.max(jnp.abs(errors_s - errors_vec)))
 
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
         for tiling in args.fused_tilings.split(","):
-            rows, warps = (int(x) for x in tiling.lower().split("x"))
-            fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps))
+            rows, warps, chunk = (int(x) for x in tiling.lower().split("x"))
+            fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps, chunk=chunk))
             t0 = time.perf_counter()
             try:
                 fn.lower(params, touches, vertices, offsets).compile()
@@ -225,6 +244,8 @@ def main(argv=None) -> int:
         "matmul_ceiling_flops_per_s": matmul_rate, "matmul_ceiling_size": size, "copy_ceiling_bytes_per_s": copy_rate,
         "floor_s": floor, "floor_bound": "compute" if floor_compute >= floor_memory else "memory",
         "time_over_floor": vec_s / floor,
+        "oracle_split_s": split_s, "split_time_over_floor": None if split_s is None else split_s / floor,
+        "split_same_choice": split_same, "split_max_abs_error_difference": split_diff,
         "fused": fused_runs,
         "fused_best_tiling": best and best["tiling"],
         "oracle_fused_s": best and best["seconds"],
@@ -247,6 +268,9 @@ def main(argv=None) -> int:
         ("ceilings (measured)", f"matmul {matmul_rate / 1e9:.1f} GFLOP/s, copy {copy_rate / 1e9:.1f} GB/s"),
         ("floor", f"{floor * 1e3:.3f} ms ({result['floor_bound']}-bound); measured {vec_s / floor:.1f}x the floor"),
     ]
+    if split_s is not None:
+        rows.append(("split model, XLA tail", f"{split_s * 1e3:.2f} ms = {split_s / floor:.1f}x the floor; "
+                     f"same choice {split_same}, max |diff| {split_diff:.2e}"))
     for r in fused_runs:
         if "error" in r:
             rows.append((f"fused {r['tiling']}", f"not compiled: {r['error']}"))
@@ -262,7 +286,8 @@ def main(argv=None) -> int:
 
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(result, indent=2) + "\n")
-    return 0 if result["same_choice"] and all(r.get("same_choice", True) for r in fused_runs) else 1
+    return 0 if (result["same_choice"] and split_same is not False
+                 and all(r.get("same_choice", True) for r in fused_runs)) else 1
 
 
 if __name__ == "__main__":

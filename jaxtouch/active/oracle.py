@@ -168,10 +168,11 @@ def _per_candidate(vertices, offsets, candidates):
 
 
 def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=None, candidates=None, weights=None,
-                           *, block_rows: int | None = None, num_warps: int | None = None):
+                           *, block_rows: int | None = None, num_warps: int | None = None,
+                           chunk: int | None = None, tail: str = "pallas"):
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
-    by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`: its kernel's tiling,
-    None: the defaults there)."""
+    by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`: its kernel's
+    tiling, None: the defaults there; `tail='reference'`: the split model's tail in plain XLA)."""
     from jaxtouch.estimator import fused
 
     found = fused.ensemble_of(belief_fn)
@@ -179,7 +180,8 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
         raise JaxtouchError("the fused oracle needs an ensemble's belief (functools.partial(Ensemble.belief, "
                             "params)); use impl='xla' for any other belief function")
     ensemble, params = found           # predict_batch checks that the ensemble has the fused tail
-    tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps)) if v is not None}
+    tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps), ("chunk", chunk))
+              if v is not None}
     candidates, offsets = _per_candidate(vertices, offsets, candidates)
 
     def chunk(args):
@@ -188,7 +190,7 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
         obs = vertices[c][:, None, :] + offs                  # (C', D, 3)
         ids = jnp.repeat(c, n_d)
         sets = jax.vmap(touches.add)(ids, obs.reshape(-1, 3))
-        mean = jnp.mean(fused.predict_batch(ensemble, params, sets, **tiling), axis=0)      # (C' D, N, 3)
+        mean = jnp.mean(fused.predict_batch(ensemble, params, sets, impl=tail, **tiling), axis=0)      # (C' D, N, 3)
         errors = jax.vmap(lambda m: mean_vertex_error(m, vertices, weights))(mean)
         return jnp.mean(errors.reshape(n_c, n_d), axis=1)
 

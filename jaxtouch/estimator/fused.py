@@ -14,8 +14,10 @@ above its arithmetic. Here the model is split in three:
 | the tail: cross-attention over T, feed-forward, LayerNorm, decoder | both | N vertices per touch set |
 
 and the tail is one Pallas kernel (`tail_pallas`, Triton on a GPU) that keeps a tile of
-vertex rows in registers through every layer: it reads the tile's queries, the touch set's T
-keys and values and the member's weights, and writes only the 3D output. `tail_reference`
+vertex rows on chip through every layer: it reads the tile's queries, the touch set's T keys,
+its values already multiplied by the output projection (`fold_values`, once per set) and the
+member's weights, runs the feed-forward layer and the decoder's first two layers in slices of
+their hidden width, and writes only the 3D output. `tail_reference`
 is the same arithmetic in plain jax.numpy, the reference of the tests; `predict_batch` is
 `jax.vmap(Ensemble.predict)` over a batch of touch sets by either path (tested equal to it).
 
@@ -49,8 +51,12 @@ from jaxtouch.estimator.model import MLP, AttentionBlock, ModelConfig, _grid_fea
 IMPLS = ("pallas", "reference")
 DEFAULT_BLOCK_ROWS = 128
 """Vertex rows per kernel program (a power of two >= 16; the vertices are padded to a multiple)."""
-DEFAULT_NUM_WARPS = 4
+DEFAULT_NUM_WARPS = 8
 """Triton warps per kernel program."""
+DEFAULT_CHUNK = 32
+"""Hidden columns per slice of the feed-forward layer and the decoder's first layer.
+(128 rows x 8 warps x 32 was the fastest of 13 tilings on an H200,
+`benchmarks/results/oracle_gpu_h200_kernel.json`.)"""
 _NEG = -1e30          # additive attention bias of a padded or empty token slot
 _LN_EPS = 1e-6        # flax.linen.LayerNorm's default epsilon
 
@@ -139,9 +145,16 @@ def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array
     return f @ w["dw_out"] + w["db_out"]
 
 
-def _tail_kernel(cfg: ModelConfig, weight_names: list[str], *refs):
-    """One program: a tile of vertex rows of one member and one touch set, through the tail."""
-    r = dict(zip(["x0", "q", "k", "v", "bias"] + weight_names, refs[:-1]))
+def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, *refs):
+    """One program: a tile of vertex rows of one member and one touch set, through the tail.
+
+    Each head's attention weights multiply that head's folded values V_h W_o,h (`fold_values`)
+    directly, and the feed-forward layer and the first two decoder layers run in `chunk`-wide
+    slices of their hidden width (h_j = act(y W1[:, j]); x += h_j W2[j, :]), so no
+    intermediate wider than the model's width is ever held and each weight is read in pieces
+    of `chunk` columns or rows.
+    """
+    r = dict(zip(["x0", "q", "k", "vw", "bias"] + weight_names, refs[:-1]))
     out_ref = refs[-1]
     width = cfg.width
     hd = width // cfg.heads
@@ -154,22 +167,44 @@ def _tail_kernel(cfg: ModelConfig, weight_names: list[str], *refs):
                                 preferred_element_type=jnp.float32) + bias[None, :]
         e = jnp.exp(s - jnp.max(s, axis=1, keepdims=True))
         a = e / jnp.sum(e, axis=1, keepdims=True)
-        x = x + dot(dot(a, r["v"][:, cols]), r["wo"][cols, :])
+        x = x + dot(a, r["vw"][h * t:(h + 1) * t, :])
+
+    def pair(y, first, first_bias, second):
+        """sum_j act(y W[:, j] + b[j]) V[j, :] over `chunk`-wide slices j of W's columns."""
+        acc = None
+        for j in range(0, r[first].shape[1], chunk):
+            cols = slice(j, j + chunk)
+            hj = nn.gelu(dot(y, r[first][:, cols]) + r[first_bias][cols][None, :])
+            part = dot(hj, r[second][cols, :])
+            acc = part if acc is None else acc + part
+        return acc
+
     y = _layer_norm(x, r["ln_s"][...][None, :], r["ln_b"][...][None, :])
-    hidden = cfg.ffn_multiplier * width
-    for j in range(0, hidden, width):       # the feed-forward layer in width-wide slices
-        cols = slice(j, j + width)
-        hj = nn.gelu(dot(y, r["w1"][:, cols]) + r["b1"][cols][None, :])
-        x = x + dot(hj, r["w2"][cols, :])
-    x = x + r["b2"][...][None, :]
+    x = x + pair(y, "w1", "b1", "w2") + r["b2"][...][None, :]
     f = _layer_norm(x, r["lnf_s"][...][None, :], r["lnf_b"][...][None, :])
-    for i in range(cfg.decoder_depth):
+    depth = cfg.decoder_depth
+    i = 0
+    if depth >= 2:                        # decoder layers 0 and 1 as one sliced pair
+        f = nn.gelu(pair(f, "dw0", "db0", "dw1") + r["db1"][...][None, :])
+        i = 2
+    for i in range(i, depth):
         f = nn.gelu(dot(f, r[f"dw{i}"][...]) + r[f"db{i}"][...][None, :])
     out_ref[...] = dot(f, r["dw_out"][...]) + r["db_out"][...][None, :]
 
 
+def fold_values(cfg: ModelConfig, wo, v) -> Float[Array, "... HT W"]:
+    """Each head's values times its rows of the output projection, stacked over heads:
+    (..., T, W) values and a (W, W) projection -> (..., heads * T, W), so that the attention
+    output projected is sum_h softmax_h @ folded[h]. Computed once per touch set (T rows)."""
+    heads, hd = cfg.heads, cfg.width // cfg.heads
+    vh = v.reshape(v.shape[:-1] + (heads, hd))                      # (..., T, H, hd)
+    folded = jnp.einsum("...thd,hdw->...htw", vh, wo.reshape(heads, hd, cfg.width))
+    return folded.reshape(v.shape[:-2] + (heads * v.shape[-2], cfg.width))
+
+
 def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
-                num_warps: int = DEFAULT_NUM_WARPS, interpret: bool = False) -> Float[Array, "M B N 16"]:
+                num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
+                interpret: bool = False) -> Float[Array, "M B N 16"]:
     """The tail of every member m and touch set b in one Pallas call.
 
     Args:
@@ -179,6 +214,8 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
       bias: (B, T) additive attention bias: 0 for a real token, a large negative otherwise.
       block_rows: vertex rows per program (a power of two >= 16); N is padded to a multiple.
       num_warps: Triton warps per program.
+      chunk: hidden columns of the feed-forward layer and of the decoder's first layer per
+        slice (a power of two >= 16; more than the width means the width).
       interpret: run the kernel in Pallas's interpreter (any backend; the tests' CPU path).
 
     Returns:
@@ -191,6 +228,12 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     b, t = bias.shape
     if block_rows < 16 or block_rows & (block_rows - 1):
         raise JaxtouchError(f"block_rows must be a power of two >= 16, got {block_rows}")
+    hidden = cfg.ffn_multiplier * width
+    chunk = min(chunk, width)
+    if chunk < 16 or chunk & (chunk - 1) or hidden % chunk or width % chunk:
+        raise JaxtouchError(f"chunk must be a power of two >= 16 dividing {width} and {hidden}, got {chunk}")
+    vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
+    w = {name: a for name, a in w.items() if name != "wo"}
     pad = -n % block_rows
     x0p = jnp.pad(x0, ((0, 0), (0, pad), (0, 0)))
     qp = jnp.pad(q, ((0, 0), (0, pad), (0, 0)))
@@ -204,11 +247,11 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
         pl.BlockSpec((None, block_rows, width), lambda mi, bi, ti: (mi, ti, 0)),
         pl.BlockSpec((None, block_rows, width), lambda mi, bi, ti: (mi, ti, 0)),
         pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
-        pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+        pl.BlockSpec((None, None, cfg.heads * t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
         pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
     ] + [member_block(w[name]) for name in names]
     call = pl.pallas_call(
-        functools.partial(_tail_kernel, cfg, names),
+        functools.partial(_tail_kernel, cfg, names, chunk, t),
         out_shape=jax.ShapeDtypeStruct((m, b, rows, 16), jnp.float32),
         grid=(m, b, rows // block_rows),
         in_specs=in_specs,
@@ -217,7 +260,7 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
         interpret=interpret,
         name="jaxtouch_estimator_tail",
     )
-    return call(x0p, qp, k, v, bias, *[w[name] for name in names])[:, :, :n]
+    return call(x0p, qp, k, vw, bias, *[w[name] for name in names])[:, :, :n]
 
 
 def ensemble_of(belief_fn):
@@ -234,7 +277,7 @@ def ensemble_of(belief_fn):
 
 def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
                   block_rows: int = DEFAULT_BLOCK_ROWS, num_warps: int = DEFAULT_NUM_WARPS,
-                  interpret: bool | None = None) -> Float[Array, "M B N 3"]:
+                  chunk: int = DEFAULT_CHUNK, interpret: bool | None = None) -> Float[Array, "M B N 3"]:
     """Every member's reconstruction of every touch set of a batch (leading axis B of `touches`).
 
     The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
@@ -265,5 +308,5 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         if interpret is None:
             interpret = jax.default_backend() != "gpu"
         out = tail_pallas(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
-                          block_rows=block_rows, num_warps=num_warps, interpret=interpret)
+                          block_rows=block_rows, num_warps=num_warps, chunk=chunk, interpret=interpret)
     return centre[None, :, None, :] + cfg.position_scale * out[..., :3]

@@ -45,14 +45,16 @@ def _batch(vertices, counts, capacity):
     return jax.tree.map(lambda *x: jnp.stack(x), *sets)
 
 
-@pytest.mark.parametrize("impl,block_rows", [("reference", 16), ("pallas", 16), ("pallas", 32)])
-def test_split_model_equals_the_plain_model(rope, impl, block_rows):
+@pytest.mark.parametrize("impl,block_rows,chunk", [("reference", 16, None), ("pallas", 16, 16), ("pallas", 32, 64)])
+def test_split_model_equals_the_plain_model(rope, impl, block_rows, chunk):
     ens, params, vertices = rope
     # No touches (only the null token), some, and a full set; capacity 5 -> 6 tokens, padded to 16;
-    # 40 vertices are not a multiple of 16 or 32 rows.
+    # 40 vertices are not a multiple of 16 or 32 rows; a chunk of 16 slices the feed-forward
+    # layer (64 wide) in four and the decoder's first layer (32) in two, 64 means whole.
     batch = _batch(vertices, [0, 2, 5], capacity=5)
     plain = jnp.moveaxis(jax.vmap(ens.predict, in_axes=(None, 0))(params, batch), 0, 1)
-    out = jax.jit(functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows))(params, batch)
+    tiling = {} if chunk is None else {"chunk": chunk}
+    out = jax.jit(functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows, **tiling))(params, batch)
     assert out.shape == plain.shape == (3, 3, 40, 3)
     np.testing.assert_allclose(np.asarray(out), np.asarray(plain), atol=FUSED_ATOL, rtol=0)
     # The sets must give different shapes, or equality says nothing about the attention.

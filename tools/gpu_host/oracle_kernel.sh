@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # GPU stage: the expected oracle step (cloth, 5 members, K = 15, 400 candidates x 4 draws) by XLA
-# and by the fused tail kernel at several tilings (ROWSxWARPSxCHUNK), against the card's floor.
+# and by the split model with its tail in XLA, and by the fused tail kernel at several tilings (ROWSxWARPSxCHUNK), against the card's floor.
 # Each group is its own benchmark run under a time limit (a tiling whose Triton compile hangs
 # costs only its group), written to $OUT/oracle_kernel.tgz after each one. Needs nothing carried
 # (no MuJoCo). Override the groups with TILINGS="128x8x64 64x4x64,128x4x32" (space-separated runs).
@@ -17,6 +17,7 @@ run() {  # run NAME ARGS...: bench_oracle.py with what is left of the budget (at
   stamp "end $name rc=$?" >> "$L/stages.txt"
   tgz oracle_kernel -C "$L" .
 }
+run split --fused off --split
 i=0
 for group in ${TILINGS:-128x8x64,128x4x64,128x8x32 128x8x128,64x4x64,128x4x32,64x8x64 256x8x64,256x8x32}; do
   run "fused_$i" --fused on --fused-tilings "$group"; i=$((i + 1))
