@@ -12,7 +12,7 @@ Four ways:
   fused       the same errors with the estimator's per-vertex tail as one Pallas kernel over every
               candidate x draw x member (`impl='fused'`, `jaxtouch.estimator.fused`), timed for
               each kernel tiling of `--fused-tilings` (rows per program x warps x hidden
-              columns per slice); GPU only by
+              columns per slice [x pipeline stages]); GPU only by
               default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
   split       the fused path's split model (touch-independent query work once, values folded into
               the output projection) with its tail in plain XLA (`tail='reference'`), no kernel
@@ -87,8 +87,9 @@ def main(argv=None) -> int:
     p.add_argument("--fused", default="auto", choices=("auto", "on", "off"),
                    help="time the fused oracle (auto: on a GPU only)")
     p.add_argument("--fused-tilings", default="128x8x64,128x4x64,128x8x32,128x8x128,64x4x64",
-                   help="comma-separated ROWSxWARPSxCHUNK kernel tilings of the fused oracle to time "
-                        "(vertex rows and Triton warps per program, hidden columns per slice)")
+                   help="comma-separated ROWSxWARPSxCHUNK[xSTAGES] kernel tilings of the fused oracle to time "
+                        "(vertex rows and Triton warps per program, hidden columns per slice, pipeline "
+                        "stages of the slice loop; 1, the default: unrolled)")
     p.add_argument("--split", action="store_true",
                    help="also time the split model with its tail in plain XLA (the fused path without its kernel)")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
@@ -137,10 +138,10 @@ def main(argv=None) -> int:
         errors = oracle.candidate_errors(functools.partial(ensemble.belief, p), t, v, e, batch_size)
         return choose(-errors, t.touched(n)), errors
 
-    def fused_step(p, t, v, e, rows, warps, chunk):
+    def fused_step(p, t, v, e, rows, warps, chunk, stages):
         errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
                                                args.oracle_batch_size, block_rows=rows, num_warps=warps,
-                                               chunk=chunk)
+                                               chunk=chunk, num_stages=stages)
         return choose(-errors, t.touched(n)), errors
 
     def split_step(p, t, v, e):
@@ -204,8 +205,8 @@ def main(argv=None) -> int:
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
         for tiling in args.fused_tilings.split(","):
-            rows, warps, chunk = (int(x) for x in tiling.lower().split("x"))
-            fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps, chunk=chunk))
+            rows, warps, chunk, stages = ([int(x) for x in tiling.lower().split("x")] + [1])[:4]
+            fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps, chunk=chunk, stages=stages))
             t0 = time.perf_counter()
             try:
                 fn.lower(params, touches, vertices, offsets).compile()

@@ -169,9 +169,9 @@ def _per_candidate(vertices, offsets, candidates):
 
 def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=None, candidates=None, weights=None,
                            *, block_rows: int | None = None, num_warps: int | None = None,
-                           chunk: int | None = None, tail: str = "pallas"):
+                           chunk: int | None = None, num_stages: int | None = None, tail: str = "pallas"):
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
-    by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`: its kernel's
+    by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`, `num_stages`: its kernel's
     tiling, None: the defaults there; `tail='reference'`: the split model's tail in plain XLA)."""
     from jaxtouch.estimator import fused
 
@@ -180,8 +180,8 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
         raise JaxtouchError("the fused oracle needs an ensemble's belief (functools.partial(Ensemble.belief, "
                             "params)); use impl='xla' for any other belief function")
     ensemble, params = found           # predict_batch checks that the ensemble has the fused tail
-    tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps), ("chunk", chunk))
-              if v is not None}
+    tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps), ("chunk", chunk),
+                                ("num_stages", num_stages)) if v is not None}
     candidates, offsets = _per_candidate(vertices, offsets, candidates)
 
     def chunk(args):

@@ -57,6 +57,8 @@ DEFAULT_CHUNK = 32
 """Hidden columns per slice of the feed-forward layer and the decoder's first layer.
 (128 rows x 8 warps x 32 was the fastest of 13 tilings on an H200,
 `benchmarks/results/oracle_gpu_h200_kernel.json`.)"""
+DEFAULT_NUM_STAGES = 1
+"""1: the slices unrolled; more: a loop software-pipelined with that many stages."""
 _NEG = -1e30          # additive attention bias of a padded or empty token slot
 _LN_EPS = 1e-6        # flax.linen.LayerNorm's default epsilon
 
@@ -145,14 +147,15 @@ def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array
     return f @ w["dw_out"] + w["db_out"]
 
 
-def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, *refs):
+def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, looped: bool, *refs):
     """One program: a tile of vertex rows of one member and one touch set, through the tail.
 
     Each head's attention weights multiply that head's folded values V_h W_o,h (`fold_values`)
     directly, and the feed-forward layer and the first two decoder layers run in `chunk`-wide
     slices of their hidden width (h_j = act(y W1[:, j]); x += h_j W2[j, :]), so no
     intermediate wider than the model's width is ever held and each weight is read in pieces
-    of `chunk` columns or rows.
+    of `chunk` columns or rows. `looped`: the slices as a loop (which Triton's pipeliner can
+    prefetch), else unrolled.
     """
     r = dict(zip(["x0", "q", "k", "vw", "bias"] + weight_names, refs[:-1]))
     out_ref = refs[-1]
@@ -171,6 +174,16 @@ def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, 
 
     def pair(y, first, first_bias, second):
         """sum_j act(y W[:, j] + b[j]) V[j, :] over `chunk`-wide slices j of W's columns."""
+        if looped:
+            from jax.experimental import pallas as pl
+
+            def body(j, acc):
+                cols = pl.ds(pl.multiple_of(j * chunk, chunk), chunk)
+                hj = nn.gelu(dot(y, r[first][:, cols]) + r[first_bias][cols][None, :])
+                return acc + dot(hj, r[second][cols, :])
+
+            zero = jnp.zeros((y.shape[0], r[second].shape[1]), jnp.float32)
+            return jax.lax.fori_loop(0, r[first].shape[1] // chunk, body, zero)
         acc = None
         for j in range(0, r[first].shape[1], chunk):
             cols = slice(j, j + chunk)
@@ -204,7 +217,7 @@ def fold_values(cfg: ModelConfig, wo, v) -> Float[Array, "... HT W"]:
 
 def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
                 num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
-                interpret: bool = False) -> Float[Array, "M B N 16"]:
+                num_stages: int = DEFAULT_NUM_STAGES, interpret: bool = False) -> Float[Array, "M B N 16"]:
     """The tail of every member m and touch set b in one Pallas call.
 
     Args:
@@ -216,6 +229,8 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
       num_warps: Triton warps per program.
       chunk: hidden columns of the feed-forward layer and of the decoder's first layer per
         slice (a power of two >= 16; more than the width means the width).
+      num_stages: 1: the slices unrolled; 2 or more: the slices as a loop that Triton
+        software-pipelines with that many stages (the next slice's weights load during this one's).
       interpret: run the kernel in Pallas's interpreter (any backend; the tests' CPU path).
 
     Returns:
@@ -232,6 +247,8 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     chunk = min(chunk, width)
     if chunk < 16 or chunk & (chunk - 1) or hidden % chunk or width % chunk:
         raise JaxtouchError(f"chunk must be a power of two >= 16 dividing {width} and {hidden}, got {chunk}")
+    if num_stages < 1:
+        raise JaxtouchError(f"num_stages must be at least 1, got {num_stages}")
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
     w = {name: a for name, a in w.items() if name != "wo"}
     pad = -n % block_rows
@@ -251,12 +268,12 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
         pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
     ] + [member_block(w[name]) for name in names]
     call = pl.pallas_call(
-        functools.partial(_tail_kernel, cfg, names, chunk, t),
+        functools.partial(_tail_kernel, cfg, names, chunk, t, num_stages > 1),
         out_shape=jax.ShapeDtypeStruct((m, b, rows, 16), jnp.float32),
         grid=(m, b, rows // block_rows),
         in_specs=in_specs,
         out_specs=pl.BlockSpec((None, None, block_rows, 16), lambda mi, bi, ti: (mi, bi, ti, 0)),
-        compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=1),
+        compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=num_stages),
         interpret=interpret,
         name="jaxtouch_estimator_tail",
     )
@@ -277,7 +294,8 @@ def ensemble_of(belief_fn):
 
 def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
                   block_rows: int = DEFAULT_BLOCK_ROWS, num_warps: int = DEFAULT_NUM_WARPS,
-                  chunk: int = DEFAULT_CHUNK, interpret: bool | None = None) -> Float[Array, "M B N 3"]:
+                  chunk: int = DEFAULT_CHUNK, num_stages: int = DEFAULT_NUM_STAGES,
+                  interpret: bool | None = None) -> Float[Array, "M B N 3"]:
     """Every member's reconstruction of every touch set of a batch (leading axis B of `touches`).
 
     The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
@@ -308,5 +326,6 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         if interpret is None:
             interpret = jax.default_backend() != "gpu"
         out = tail_pallas(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
-                          block_rows=block_rows, num_warps=num_warps, chunk=chunk, interpret=interpret)
+                          block_rows=block_rows, num_warps=num_warps, chunk=chunk, num_stages=num_stages,
+                          interpret=interpret)
     return centre[None, :, None, :] + cfg.position_scale * out[..., :3]

@@ -45,15 +45,17 @@ def _batch(vertices, counts, capacity):
     return jax.tree.map(lambda *x: jnp.stack(x), *sets)
 
 
-@pytest.mark.parametrize("impl,block_rows,chunk", [("reference", 16, None), ("pallas", 16, 16), ("pallas", 32, 64)])
-def test_split_model_equals_the_plain_model(rope, impl, block_rows, chunk):
+@pytest.mark.parametrize("impl,block_rows,tiling", [("reference", 16, {}), ("pallas", 16, {"chunk": 16}),
+                                                    ("pallas", 32, {"chunk": 64}),
+                                                    ("pallas", 16, {"chunk": 16, "num_stages": 2})])
+def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     ens, params, vertices = rope
     # No touches (only the null token), some, and a full set; capacity 5 -> 6 tokens, padded to 16;
     # 40 vertices are not a multiple of 16 or 32 rows; a chunk of 16 slices the feed-forward
-    # layer (64 wide) in four and the decoder's first layer (32) in two, 64 means whole.
+    # layer (64 wide) in four and the decoder's first layer (32) in two, 64 means whole; two
+    # pipeline stages run the slices as a loop.
     batch = _batch(vertices, [0, 2, 5], capacity=5)
     plain = jnp.moveaxis(jax.vmap(ens.predict, in_axes=(None, 0))(params, batch), 0, 1)
-    tiling = {} if chunk is None else {"chunk": chunk}
     out = jax.jit(functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows, **tiling))(params, batch)
     assert out.shape == plain.shape == (3, 3, 40, 3)
     np.testing.assert_allclose(np.asarray(out), np.asarray(plain), atol=FUSED_ATOL, rtol=0)
