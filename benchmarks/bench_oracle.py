@@ -6,7 +6,7 @@ The oracle step scores every candidate of a state with K-1 touches (choosing the
 for each of the N candidates and each of the D noise draws it reconstructs with the
 ensemble (M member networks) and measures the true error (`jaxtouch.active.oracle`, variant
 `expected`; `--variant clairvoyant` or `noise_free` time one reconstruction per candidate).
-Four ways:
+Five ways:
 
   vectorized  one jitted program, vmap over all N candidates x D draws (`oracle.candidate_errors`)
   fused       the same errors with the estimator's per-vertex tail as one Pallas kernel over every
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     p.add_argument("--ceiling-size", type=int, default=None, help="matmul size for the FLOP ceiling")
     p.add_argument("--fused", default="auto", choices=("auto", "on", "off"),
                    help="time the fused oracle (auto: on a GPU only)")
-    p.add_argument("--fused-tilings", default="128x8x64,128x4x64,128x8x32,128x8x128,64x4x64",
+    p.add_argument("--fused-tilings", default="128x8x32,128x8x32x2,64x4x32x3,128x8x64,128x4x64",
                    help="comma-separated ROWSxWARPSxCHUNK[xSTAGES] kernel tilings of the fused oracle to time "
                         "(vertex rows and Triton warps per program, hidden columns per slice, pipeline "
                         "stages of the slice loop; 1, the default: unrolled)")
@@ -94,6 +94,12 @@ def main(argv=None) -> int:
                    help="also time the split model with its tail in plain XLA (the fused path without its kernel)")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
     args = p.parse_args(argv)
+    tilings = []
+    for tiling in args.fused_tilings.split(","):
+        fields = tiling.lower().split("x")
+        if len(fields) not in (3, 4) or not all(f.isdigit() and int(f) > 0 for f in fields):
+            p.error(f"--fused-tilings: {tiling!r} is not ROWSxWARPSxCHUNK[xSTAGES] (positive integers)")
+        tilings.append((tiling, *[int(f) for f in fields], *([1] if len(fields) == 3 else [])))
 
     from jaxtouch.active import acquisition, oracle
     from jaxtouch.active.rollout import PolicyContext, choose
@@ -204,8 +210,7 @@ def main(argv=None) -> int:
 
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
-        for tiling in args.fused_tilings.split(","):
-            rows, warps, chunk, stages = ([int(x) for x in tiling.lower().split("x")] + [1])[:4]
+        for tiling, rows, warps, chunk, stages in tilings:
             fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps, chunk=chunk, stages=stages))
             t0 = time.perf_counter()
             try:

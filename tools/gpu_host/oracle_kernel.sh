@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# GPU stage: the expected oracle step (cloth, 5 members, K = 15, 400 candidates x 4 draws) by XLA
-# and by the split model with its tail in XLA, and by the fused tail kernel at several tilings (ROWSxWARPSxCHUNK), against the card's floor.
+# GPU stage: the expected oracle step (cloth, 5 members, K = 15, 400 candidates x 4 draws) by XLA,
+# by the split model with its tail in XLA, and by the fused tail kernel at several tilings
+# (ROWSxWARPSxCHUNK[xSTAGES]), against the card's floor.
 # Each group is its own benchmark run under a time limit (a tiling whose Triton compile hangs
 # costs only its group), written to $OUT/oracle_kernel.tgz after each one. Needs nothing carried
-# (no MuJoCo). Override the groups with TILINGS="128x8x64 64x4x64,128x4x32x2" (space-separated runs;
-# ROWSxWARPSxCHUNK[xSTAGES]); ONLY_FUSED=1 skips the split-model and XLA-flag runs.
+# (no MuJoCo). Override the groups with TILINGS="128x8x64 64x4x64,128x4x32x2" (space-separated
+# runs of comma-separated tilings); ONLY_FUSED=1 skips the split-model and XLA-flag runs.
 MJX_OPTIONAL=1 source tools/gpu_host/env.sh
 end=$((SECONDS + ${BUDGET_S:-540}))
 L=$W/oracle_kernel; mkdir -p "$L"
