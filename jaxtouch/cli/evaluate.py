@@ -14,6 +14,7 @@ per-configuration errors and chosen vertices.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from jaxtouch.cli import _args
@@ -52,7 +53,9 @@ def register(subparsers) -> None:
                    help="noise draws D the expected oracle averages over (default: oracle.DEFAULT_DRAWS)")
     p.add_argument("--oracle-impl", default="xla", choices=("xla", "fused"),
                    help="how the oracle reconstructs its candidates: xla, or fused (one Pallas kernel over "
-                        "every candidate; the same errors, faster on a GPU; cross-attention estimators only)")
+                        "every candidate; the same errors; on a GPU about as fast as xla, 1.12x faster on an "
+                        "H100 and 1.15x slower on an H200; interpreted, far slower, elsewhere; cross-attention "
+                        "estimators only)")
     p.add_argument("--oracle-variant", default="expected", choices=("expected", "noise_free", "clairvoyant"),
                    help="oracle variant: expected (the EER oracle), noise_free, or clairvoyant (knows the "
                         "rollout's noise; for comparison only)")
@@ -112,6 +115,9 @@ def run(args) -> int:
         from jaxtouch.estimator import fused
 
         fused.check_supported(est.ensemble.config)
+        note = fused_oracle_note(jax.default_backend())
+        if note:
+            print(f"jaxtouch: note: {note}", file=sys.stderr)
     built = {
         name: policies.make(name, spec, gp_params=gp_params, gpis_params=gpis_params,
                             acquisition_path=args.policy_checkpoint,
@@ -165,3 +171,11 @@ def run(args) -> int:
     summary = ", ".join(f"{n} {e['final_error']:.5f}" for n, e in out.items())
     print(f"wrote {args.json}: error after {args.budget} touches: {summary}")
     return 0
+
+
+def fused_oracle_note(backend: str) -> str | None:
+    """What `--oracle-impl fused` should tell a user on `backend` (None on a GPU, where it compiles)."""
+    if backend == "gpu":
+        return None
+    return (f"--oracle-impl fused runs its Pallas kernel in the interpreter on {backend}: the same errors "
+            "as --oracle-impl xla, far slower")

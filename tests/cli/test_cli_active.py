@@ -97,3 +97,11 @@ def test_train_policy_snapshot_holds_each_completed_round(files, monkeypatch):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert main(["train-policy", *common, "--preset", "tiny", "--snapshot", str(out), "--out", str(out),
                  "--overwrite"]) == 2
+
+
+def test_the_fused_oracle_off_a_gpu_says_it_runs_interpreted():
+    from jaxtouch.cli.evaluate import fused_oracle_note
+
+    assert fused_oracle_note("gpu") is None
+    note = fused_oracle_note("cpu")
+    assert "interpreter on cpu" in note and "far slower" in note and "\n" not in note
