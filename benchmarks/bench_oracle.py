@@ -15,7 +15,9 @@ Five ways:
               columns per slice [x pipeline stages]); GPU only by
               default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
   split       the fused path's split model (touch-independent query work once, values folded into
-              the output projection) with its tail in plain XLA (`tail='reference'`), no kernel
+              the output projection) with its tail in plain XLA, no kernel: one touch set at a
+              time, vmapped (`tail='reference'`), and as large products over every set
+              (`tail='gemm'`, `jaxtouch.estimator.fused.tail_gemm`)
   loop        a Python loop over candidates and draws, each a jitted single reconstruction
               (`oracle.candidate_errors_loop`), the same arithmetic (`--loop-repeats 0` skips it)
   learned     one jitted program: one ensemble belief + features + MLP over the N candidates
@@ -150,9 +152,9 @@ def main(argv=None) -> int:
                                                chunk=chunk, num_stages=stages)
         return choose(-errors, t.touched(n)), errors
 
-    def split_step(p, t, v, e):
+    def split_step(p, t, v, e, tail):
         errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
-                                               args.oracle_batch_size, tail="reference")
+                                               args.oracle_batch_size, tail=tail)
         return choose(-errors, t.touched(n)), errors
 
     def learned_step(p, ap, t):
@@ -200,13 +202,16 @@ def main(argv=None) -> int:
         choice_loop = int(np.argmin(np.where(touched, np.inf, errors_loop)))
         max_diff = float(np.max(np.abs(np.asarray(errors_vec) - errors_loop)))
     learned_s = median_time(lambda: learned_jit(params, acq_params, touches), args.repeats)
-    split_s, split_same, split_diff = None, None, None
+    split_runs = []
     if args.split:
-        split_jit = jax.jit(split_step)
-        split_s = median_time(lambda: split_jit(params, touches, vertices, offsets), args.repeats)
-        choice_s, errors_s = split_jit(params, touches, vertices, offsets)
-        split_same = int(choice_s) == int(choice_vec)
-        split_diff = float(jnp.max(jnp.abs(errors_s - errors_vec)))
+        for tail in ("reference", "gemm"):
+            split_jit = jax.jit(functools.partial(split_step, tail=tail))
+            split_bytes = cost_of(split_jit.lower(params, touches, vertices, offsets).compile())[1]
+            split_s = median_time(lambda: split_jit(params, touches, vertices, offsets), args.repeats)
+            choice_s, errors_s = split_jit(params, touches, vertices, offsets)
+            split_runs.append({"tail": tail, "seconds": split_s, "bytes_accessed_xla": split_bytes,
+                               "same_choice": int(choice_s) == int(choice_vec),
+                               "max_abs_error_difference": float(jnp.max(jnp.abs(errors_s - errors_vec)))})
 
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
@@ -250,8 +255,7 @@ def main(argv=None) -> int:
         "matmul_ceiling_flops_per_s": matmul_rate, "matmul_ceiling_size": size, "copy_ceiling_bytes_per_s": copy_rate,
         "floor_s": floor, "floor_bound": "compute" if floor_compute >= floor_memory else "memory",
         "time_over_floor": vec_s / floor,
-        "oracle_split_s": split_s, "split_time_over_floor": None if split_s is None else split_s / floor,
-        "split_same_choice": split_same, "split_max_abs_error_difference": split_diff,
+        "split": [r | {"over_floor": r["seconds"] / floor} for r in split_runs],
         "fused": fused_runs,
         "fused_best_tiling": best and best["tiling"],
         "oracle_fused_s": best and best["seconds"],
@@ -273,10 +277,12 @@ def main(argv=None) -> int:
                         f"achieved (XLA counts {xla_flops:.3e} in the whole program)"),
         ("ceilings (measured)", f"matmul {matmul_rate / 1e9:.1f} GFLOP/s, copy {copy_rate / 1e9:.1f} GB/s"),
         ("floor", f"{floor * 1e3:.3f} ms ({result['floor_bound']}-bound); measured {vec_s / floor:.1f}x the floor"),
+        ("XLA's traffic count", f"{bytes_accessed:.3e} bytes accessed by the vectorized program"),
     ]
-    if split_s is not None:
-        rows.append(("split model, XLA tail", f"{split_s * 1e3:.2f} ms = {split_s / floor:.1f}x the floor; "
-                     f"same choice {split_same}, max |diff| {split_diff:.2e}"))
+    for r in split_runs:
+        rows.append((f"split model, {r['tail']} tail", f"{r['seconds'] * 1e3:.2f} ms = {r['seconds'] / floor:.1f}x the "
+                     f"floor; XLA counts {r['bytes_accessed_xla']:.3e} bytes; same choice {r['same_choice']}, "
+                     f"max |diff| {r['max_abs_error_difference']:.2e}"))
     for r in fused_runs:
         if "error" in r:
             rows.append((f"fused {r['tiling']}", f"not compiled: {r['error']}"))
@@ -292,7 +298,7 @@ def main(argv=None) -> int:
 
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(result, indent=2) + "\n")
-    return 0 if (result["same_choice"] and split_same is not False
+    return 0 if (result["same_choice"] and all(r["same_choice"] for r in split_runs)
                  and all(r.get("same_choice", True) for r in fused_runs)) else 1
 
 

@@ -18,7 +18,8 @@ vertex rows on chip through every layer: it reads the tile's queries, the touch 
 its values already multiplied by the output projection (`fold_values`, once per set) and the
 member's weights, runs the feed-forward layer and the decoder's first two layers in slices of
 their hidden width, and writes only the 3D output. `tail_reference`
-is the same arithmetic in plain jax.numpy, the reference of the tests; `predict_batch` is
+is the same arithmetic in plain jax.numpy, the reference of the tests, and `tail_gemm` the same
+again as a few large products over every touch set (plain XLA, no kernel); `predict_batch` is
 `jax.vmap(Ensemble.predict)` over a batch of touch sets by either path (tested equal to it).
 
 Only the cross-attention architecture ('xattn') has this tail; the kernel needs the width
@@ -48,7 +49,7 @@ from jaxtouch.core.errors import JaxtouchError
 from jaxtouch.core.types import Touches
 from jaxtouch.estimator.model import MLP, AttentionBlock, ModelConfig, _grid_features, touch_token_inputs
 
-IMPLS = ("pallas", "reference")
+IMPLS = ("pallas", "reference", "gemm")
 DEFAULT_BLOCK_ROWS = 128
 """Vertex rows per kernel program (a power of two >= 16; the vertices are padded to a multiple)."""
 DEFAULT_NUM_WARPS = 8
@@ -139,6 +140,37 @@ def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array
     s = jnp.where(valid[None, None, :], s, jnp.finfo(jnp.float32).min)
     o = jnp.einsum("hnt,thd->nhd", jax.nn.softmax(s, axis=-1), v.reshape(-1, heads, hd)).reshape(n, width)
     x = x0 + o @ w["wo"] + w["bo"]
+    h = nn.gelu(_layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
+    x = x + h @ w["w2"] + w["b2"]
+    f = _layer_norm(x, w["lnf_s"], w["lnf_b"])
+    for i in range(cfg.decoder_depth):
+        f = nn.gelu(f @ w[f"dw{i}"] + w[f"db{i}"])
+    return f @ w["dw_out"] + w["db_out"]
+
+
+def tail_gemm(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array, "B N 16"]:
+    """The tail for one member and every touch set at once, as a few large matrix products.
+
+    `tail_reference` vmapped over touch sets moves each set's (N, heads, head width) queries
+    and outputs between layouts for its per-head products; here no per-set tensor is ever
+    transposed: the keys go block-diagonal, (B, heads * T, W), so one product with the member's
+    queries gives every head's scores of every set, (B, heads * T, N); the softmax runs over
+    each head's T rows; one batched product with the folded values (`fold_values`) gives the
+    projected attention output (B, N, W); the rest are row-wise layers over B * N rows.
+    The same numbers as `tail_reference` for each set (the tests check it).
+
+    Args:
+      w: `tail_weights` of the member; x0, q: (N, W) (`query_state`); k, v: (B, T, W)
+        (`context`); valid: (B, T) True for the null token and the real touches.
+    """
+    b, t, width = k.shape
+    heads, hd = cfg.heads, width // cfg.heads
+    eye = jnp.eye(heads, dtype=k.dtype)
+    kbd = jnp.einsum("bthd,hg->bhtgd", k.reshape(b, t, heads, hd), eye).reshape(b, heads * t, width)
+    s = jnp.einsum("bjw,nw->bjn", kbd, q).reshape(b, heads, t, -1)            # (B, H, T, N)
+    s = jnp.where(valid[:, None, :, None], s, jnp.finfo(jnp.float32).min)
+    a = jax.nn.softmax(s, axis=2).reshape(b, heads * t, -1)                  # (B, H T, N)
+    x = x0[None] + jnp.einsum("bjn,bjw->bnw", a, fold_values(cfg, w["wo"], v)) + w["bo"]
     h = nn.gelu(_layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
     x = x + h @ w["w2"] + w["b2"]
     f = _layer_norm(x, w["lnf_s"], w["lnf_b"])
@@ -300,7 +332,8 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
 
     The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
     transposed to (M, B, N, 3), by the split model: 'pallas' runs the tail as one fused
-    kernel (`interpret` None: interpreted unless on a GPU), 'reference' in jax.numpy.
+    kernel (`interpret` None: interpreted unless on a GPU), 'reference' in jax.numpy one touch
+    set at a time (vmapped), 'gemm' in jax.numpy as large products over every set (`tail_gemm`).
     """
     cfg = ensemble.config
     check_supported(cfg)
@@ -318,6 +351,8 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         one = lambda wm, x0m, qm, km, vm: jax.vmap(  # noqa: E731
             lambda kb, vb, ok: tail_reference(cfg, wm, x0m, qm, kb, vb, ok))(km, vm, valid)
         out = jax.vmap(one)(w, x0, q, k, v)
+    elif impl == "gemm":
+        out = jax.vmap(lambda wm, x0m, qm, km, vm: tail_gemm(cfg, wm, x0m, qm, km, vm, valid))(w, x0, q, k, v)
     else:
         t = k.shape[2]
         tp = max(16, 1 << (t - 1).bit_length())           # a power of two >= 16

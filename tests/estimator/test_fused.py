@@ -45,8 +45,8 @@ def _batch(vertices, counts, capacity):
     return jax.tree.map(lambda *x: jnp.stack(x), *sets)
 
 
-@pytest.mark.parametrize("impl,block_rows,tiling", [("reference", 16, {}), ("pallas", 16, {"chunk": 16}),
-                                                    ("pallas", 32, {"chunk": 64}),
+@pytest.mark.parametrize("impl,block_rows,tiling", [("reference", 16, {}), ("gemm", 16, {}),
+                                                    ("pallas", 16, {"chunk": 16}), ("pallas", 32, {"chunk": 64}),
                                                     ("pallas", 16, {"chunk": 16, "num_stages": 2})])
 def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     ens, params, vertices = rope
@@ -56,7 +56,8 @@ def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     # pipeline stages run the slices as a loop.
     batch = _batch(vertices, [0, 2, 5], capacity=5)
     plain = jnp.moveaxis(jax.vmap(ens.predict, in_axes=(None, 0))(params, batch), 0, 1)
-    out = jax.jit(functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows, **tiling))(params, batch)
+    predict = functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows, **tiling)
+    out = jax.jit(predict)(params, batch)
     assert out.shape == plain.shape == (3, 3, 40, 3)
     np.testing.assert_allclose(np.asarray(out), np.asarray(plain), atol=FUSED_ATOL, rtol=0)
     # The sets must give different shapes, or equality says nothing about the attention.
@@ -74,6 +75,10 @@ def test_fused_oracle_equals_the_vectorized_oracle(rope):
             belief_fn, t, vertices, offsets, b, impl="fused"))(touches)
         np.testing.assert_allclose(np.asarray(got), np.asarray(errors), atol=ORACLE_ATOL, rtol=0)
     assert float(jnp.ptp(errors)) > 100 * ORACLE_ATOL
+    for tail in ("reference", "gemm"):                   # the split model without the kernel
+        got = jax.jit(lambda t, tail=tail: oracle.candidate_errors_fused(belief_fn, t, vertices, offsets,
+                                                                         tail=tail))(touches)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(errors), atol=ORACLE_ATOL, rtol=0)
     by_name = oracle.oracle_errors("expected", belief_fn, touches, vertices, key=jax.random.key(9), impl="fused")
     same = oracle.oracle_errors("expected", belief_fn, touches, vertices, key=jax.random.key(9))
     np.testing.assert_allclose(np.asarray(by_name), np.asarray(same), atol=ORACLE_ATOL, rtol=0)
