@@ -146,15 +146,10 @@ def main(argv=None) -> int:
         errors = oracle.candidate_errors(functools.partial(ensemble.belief, p), t, v, e, batch_size)
         return choose(-errors, t.touched(n)), errors
 
-    def fused_step(p, t, v, e, rows, warps, chunk, stages):
+    def split_step(p, t, v, e, **options):
+        """The split model's step: `options` of `oracle.candidate_errors_fused` (tail, tiling)."""
         errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
-                                               args.oracle_batch_size, block_rows=rows, num_warps=warps,
-                                               chunk=chunk, num_stages=stages)
-        return choose(-errors, t.touched(n)), errors
-
-    def split_step(p, t, v, e, tail):
-        errors = oracle.candidate_errors_fused(functools.partial(ensemble.belief, p), t, v, e,
-                                               args.oracle_batch_size, tail=tail)
+                                               args.oracle_batch_size, **options)
         return choose(-errors, t.touched(n)), errors
 
     def learned_step(p, ap, t):
@@ -186,8 +181,16 @@ def main(argv=None) -> int:
     min_bytes = param_bytes + 4 * (touches.positions.size + touches.vertex_ids.size + touches.mask.size
                                    + vertices.size + offsets.size + n)
 
-    vec_s = median_time(lambda: oracle_jit(params, touches, vertices, offsets), args.repeats)
-    choice_vec, errors_vec = oracle_jit(params, touches, vertices, offsets)
+    vec_s = median_time(lambda: compiled(params, touches, vertices, offsets), args.repeats)
+    choice_vec, errors_vec = compiled(params, touches, vertices, offsets)
+
+    def versus_vectorized(step) -> dict:
+        """Median seconds of a compiled step, and whether it makes the vectorized step's choice."""
+        seconds = median_time(lambda: step(params, touches, vertices, offsets), args.repeats)
+        choice, errors = step(params, touches, vertices, offsets)
+        return {"seconds": seconds, "same_choice": int(choice) == int(choice_vec),
+                "max_abs_error_difference": float(jnp.max(jnp.abs(errors - errors_vec)))}
+
     loop_s, choice_loop, max_diff = None, int(choice_vec), None     # None: the loop was not run
     if args.loop_repeats > 0:
         # The loop's jitted single reconstruction is compiled by a first full pass (warm-up).
@@ -205,30 +208,21 @@ def main(argv=None) -> int:
     split_runs = []
     if args.split:
         for tail in ("reference", "gemm"):
-            split_jit = jax.jit(functools.partial(split_step, tail=tail))
-            split_bytes = cost_of(split_jit.lower(params, touches, vertices, offsets).compile())[1]
-            split_s = median_time(lambda: split_jit(params, touches, vertices, offsets), args.repeats)
-            choice_s, errors_s = split_jit(params, touches, vertices, offsets)
-            split_runs.append({"tail": tail, "seconds": split_s, "bytes_accessed_xla": split_bytes,
-                               "same_choice": int(choice_s) == int(choice_vec),
-                               "max_abs_error_difference": float(jnp.max(jnp.abs(errors_s - errors_vec)))})
+            step = jax.jit(functools.partial(split_step, tail=tail)).lower(params, touches, vertices, offsets).compile()
+            split_runs.append({"tail": tail, **versus_vectorized(step), "bytes_accessed_xla": cost_of(step)[1]})
 
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
         for tiling, rows, warps, chunk, stages in tilings:
-            fn = jax.jit(functools.partial(fused_step, rows=rows, warps=warps, chunk=chunk, stages=stages))
+            fn = jax.jit(functools.partial(split_step, block_rows=rows, num_warps=warps, chunk=chunk,
+                                           num_stages=stages))
             t0 = time.perf_counter()
             try:
-                fn.lower(params, touches, vertices, offsets).compile()
+                step = fn.lower(params, touches, vertices, offsets).compile()
             except Exception as e:  # a tiling the card's compiler rejects (registers, shared memory)
                 fused_runs.append({"tiling": tiling, "error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"})
                 continue
-            run_compile = time.perf_counter() - t0
-            run_s = median_time(lambda: fn(params, touches, vertices, offsets), args.repeats)
-            choice_f, errors_f = fn(params, touches, vertices, offsets)
-            fused_runs.append({"tiling": tiling, "seconds": run_s, "compile_s": run_compile,
-                               "same_choice": int(choice_f) == int(choice_vec),
-                               "max_abs_error_difference": float(jnp.max(jnp.abs(errors_f - errors_vec)))})
+            fused_runs.append({"tiling": tiling, "compile_s": time.perf_counter() - t0, **versus_vectorized(step)})
     timed = [r for r in fused_runs if "seconds" in r]
     best = min(timed, key=lambda r: r["seconds"]) if timed else None
 

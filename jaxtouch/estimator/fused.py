@@ -139,7 +139,11 @@ def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array
     s = jnp.einsum("nhd,thd->hnt", q.reshape(n, heads, hd), k.reshape(-1, heads, hd))
     s = jnp.where(valid[None, None, :], s, jnp.finfo(jnp.float32).min)
     o = jnp.einsum("hnt,thd->nhd", jax.nn.softmax(s, axis=-1), v.reshape(-1, heads, hd)).reshape(n, width)
-    x = x0 + o @ w["wo"] + w["bo"]
+    return _rows(cfg, w, x0 + o @ w["wo"] + w["bo"])
+
+
+def _rows(cfg: ModelConfig, w: dict, x):
+    """The tail after the attention, row by row: feed-forward, LayerNorm, decoder -> (..., 16)."""
     h = nn.gelu(_layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
     x = x + h @ w["w2"] + w["b2"]
     f = _layer_norm(x, w["lnf_s"], w["lnf_b"])
@@ -170,13 +174,7 @@ def tail_gemm(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array, "B 
     s = jnp.einsum("bjw,nw->bjn", kbd, q).reshape(b, heads, t, -1)            # (B, H, T, N)
     s = jnp.where(valid[:, None, :, None], s, jnp.finfo(jnp.float32).min)
     a = jax.nn.softmax(s, axis=2).reshape(b, heads * t, -1)                  # (B, H T, N)
-    x = x0[None] + jnp.einsum("bjn,bjw->bnw", a, fold_values(cfg, w["wo"], v)) + w["bo"]
-    h = nn.gelu(_layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
-    x = x + h @ w["w2"] + w["b2"]
-    f = _layer_norm(x, w["lnf_s"], w["lnf_b"])
-    for i in range(cfg.decoder_depth):
-        f = nn.gelu(f @ w[f"dw{i}"] + w[f"db{i}"])
-    return f @ w["dw_out"] + w["db_out"]
+    return _rows(cfg, w, x0[None] + jnp.einsum("bjn,bjw->bnw", a, fold_values(cfg, w["wo"], v)) + w["bo"])
 
 
 def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, looped: bool, *refs):
@@ -206,23 +204,17 @@ def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, 
 
     def pair(y, first, first_bias, second):
         """sum_j act(y W[:, j] + b[j]) V[j, :] over `chunk`-wide slices j of W's columns."""
+        def term(cols):
+            return dot(nn.gelu(dot(y, r[first][:, cols]) + r[first_bias][cols][None, :]), r[second][cols, :])
+
+        slices = r[first].shape[1] // chunk
         if looped:
             from jax.experimental import pallas as pl
 
-            def body(j, acc):
-                cols = pl.ds(pl.multiple_of(j * chunk, chunk), chunk)
-                hj = nn.gelu(dot(y, r[first][:, cols]) + r[first_bias][cols][None, :])
-                return acc + dot(hj, r[second][cols, :])
-
             zero = jnp.zeros((y.shape[0], r[second].shape[1]), jnp.float32)
-            return jax.lax.fori_loop(0, r[first].shape[1] // chunk, body, zero)
-        acc = None
-        for j in range(0, r[first].shape[1], chunk):
-            cols = slice(j, j + chunk)
-            hj = nn.gelu(dot(y, r[first][:, cols]) + r[first_bias][cols][None, :])
-            part = dot(hj, r[second][cols, :])
-            acc = part if acc is None else acc + part
-        return acc
+            return jax.lax.fori_loop(
+                0, slices, lambda j, acc: acc + term(pl.ds(pl.multiple_of(j * chunk, chunk), chunk)), zero)
+        return functools.reduce(jnp.add, [term(slice(j * chunk, (j + 1) * chunk)) for j in range(slices)])
 
     y = _layer_norm(x, r["ln_s"][...][None, :], r["ln_b"][...][None, :])
     x = x + pair(y, "w1", "b1", "w2") + r["b2"][...][None, :]
