@@ -10,9 +10,10 @@ Five ways:
 
   vectorized  one jitted program, vmap over all N candidates x D draws (`oracle.candidate_errors`)
   fused       the same errors with the estimator's per-vertex tail as one Pallas kernel over every
-              candidate x draw x member (`impl='fused'`, `jaxtouch.estimator.fused`), timed for
-              each kernel tiling of `--fused-tilings` (rows per program x warps x hidden
-              columns per slice [x pipeline stages]); GPU only by
+              candidate x draw x member (`impl='fused'`, `jaxtouch.estimator.fused`), or as two
+              (`--fused-tails pallas_rows`: the attention, then the row-wise layers over every
+              row), timed for each kernel tiling of `--fused-tilings` (rows per program x warps
+              x hidden columns per slice [x pipeline stages]); GPU only by
               default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
   split       the fused path's split model (touch-independent query work once, values folded into
               the output projection) with its tail in plain XLA, no kernel: one touch set at a
@@ -92,6 +93,9 @@ def main(argv=None) -> int:
                    help="comma-separated ROWSxWARPSxCHUNK[xSTAGES] kernel tilings of the fused oracle to time "
                         "(vertex rows and Triton warps per program, hidden columns per slice, pipeline "
                         "stages of the slice loop; 1, the default: unrolled)")
+    p.add_argument("--fused-tails", default="pallas",
+                   help="comma-separated tails of the fused oracle to time at every tiling: pallas (one "
+                        "kernel), pallas_rows (an attention kernel, then a row-wise kernel)")
     p.add_argument("--split", action="store_true",
                    help="also time the split model with its tail in plain XLA (the fused path without its kernel)")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
@@ -102,6 +106,9 @@ def main(argv=None) -> int:
         if len(fields) not in (3, 4) or not all(f.isdigit() and int(f) > 0 for f in fields):
             p.error(f"--fused-tilings: {tiling!r} is not ROWSxWARPSxCHUNK[xSTAGES] (positive integers)")
         tilings.append((tiling, *[int(f) for f in fields], *([1] if len(fields) == 3 else [])))
+    tails = args.fused_tails.split(",")
+    if not all(t in ("pallas", "pallas_rows") for t in tails):
+        p.error(f"--fused-tails: {args.fused_tails!r} is not a comma-separated list of pallas, pallas_rows")
 
     from jaxtouch.active import acquisition, oracle
     from jaxtouch.active.rollout import PolicyContext, choose
@@ -213,16 +220,18 @@ def main(argv=None) -> int:
 
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
-        for tiling, rows, warps, chunk, stages in tilings:
-            fn = jax.jit(functools.partial(split_step, block_rows=rows, num_warps=warps, chunk=chunk,
-                                           num_stages=stages))
-            t0 = time.perf_counter()
-            try:
-                step = fn.lower(params, touches, vertices, offsets).compile()
-            except Exception as e:  # a tiling the card's compiler rejects (registers, shared memory)
-                fused_runs.append({"tiling": tiling, "error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"})
-                continue
-            fused_runs.append({"tiling": tiling, "compile_s": time.perf_counter() - t0, **versus_vectorized(step)})
+        for tail in tails:
+            for tiling, rows, warps, chunk, stages in tilings:
+                fn = jax.jit(functools.partial(split_step, tail=tail, block_rows=rows, num_warps=warps,
+                                               chunk=chunk, num_stages=stages))
+                run = {"tail": tail, "tiling": tiling}
+                t0 = time.perf_counter()
+                try:
+                    step = fn.lower(params, touches, vertices, offsets).compile()
+                except Exception as e:  # a tiling the card's compiler rejects (registers, shared memory)
+                    fused_runs.append(run | {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"})
+                    continue
+                fused_runs.append(run | {"compile_s": time.perf_counter() - t0, **versus_vectorized(step)})
     timed = [r for r in fused_runs if "seconds" in r]
     best = min(timed, key=lambda r: r["seconds"]) if timed else None
 
@@ -251,7 +260,7 @@ def main(argv=None) -> int:
         "time_over_floor": vec_s / floor,
         "split": [r | {"over_floor": r["seconds"] / floor} for r in split_runs],
         "fused": fused_runs,
-        "fused_best_tiling": best and best["tiling"],
+        "fused_best_tiling": best and best["tiling"], "fused_best_tail": best and best["tail"],
         "oracle_fused_s": best and best["seconds"],
         "fused_time_over_floor": best and best["seconds"] / floor,
         "vectorized_over_fused": best and vec_s / best["seconds"],
@@ -279,9 +288,9 @@ def main(argv=None) -> int:
                      f"max |diff| {r['max_abs_error_difference']:.2e}"))
     for r in fused_runs:
         if "error" in r:
-            rows.append((f"fused {r['tiling']}", f"not compiled: {r['error']}"))
+            rows.append((f"fused {r['tail']} {r['tiling']}", f"not compiled: {r['error']}"))
         else:
-            rows.append((f"fused {r['tiling']}", f"{r['seconds'] * 1e3:.2f} ms = {r['seconds'] / floor:.1f}x the floor, "
+            rows.append((f"fused {r['tail']} {r['tiling']}", f"{r['seconds'] * 1e3:.2f} ms = {r['seconds'] / floor:.1f}x the floor, "
                          f"vectorized/fused {vec_s / r['seconds']:.2f}; same choice {r['same_choice']}, "
                          f"max |diff| {r['max_abs_error_difference']:.2e}"))
     width = max(len(k) for k, _ in rows)

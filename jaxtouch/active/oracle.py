@@ -172,8 +172,9 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
                            chunk: int | None = None, num_stages: int | None = None, tail: str = "pallas"):
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
     by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`, `num_stages`: its kernel's
-    tiling, None: the defaults there; `tail`: 'pallas' (the kernel), or the split model's tail in
-    plain XLA, 'reference' (one touch set at a time) or 'gemm' (large products over every set))."""
+    tiling, None: the defaults there; `tail`: 'pallas' (one kernel), 'pallas_rows' (two: the
+    attention, then the row-wise layers), or the split model's tail in plain XLA, 'reference'
+    (one touch set at a time) or 'gemm' (large products over every set))."""
     from jaxtouch.estimator import fused
 
     found = fused.ensemble_of(belief_fn)

@@ -17,10 +17,13 @@ and the tail is one Pallas kernel (`tail_pallas`, Triton on a GPU) that keeps a 
 vertex rows on chip through every layer: it reads the tile's queries, the touch set's T keys,
 its values already multiplied by the output projection (`fold_values`, once per set) and the
 member's weights, runs the feed-forward layer and the decoder's first two layers in slices of
-their hidden width, and writes only the 3D output. `tail_reference`
-is the same arithmetic in plain jax.numpy, the reference of the tests, and `tail_gemm` the same
-again as a few large products over every touch set (plain XLA, no kernel); `predict_batch` is
-`jax.vmap(Ensemble.predict)` over a batch of touch sets by either path (tested equal to it).
+their hidden width, and writes only the 3D output. `tail_pallas_rows` is the same tail as two
+kernels (the attention written to memory, then the row-wise layers over every row of every set),
+`tail_reference` the same arithmetic in plain jax.numpy, the reference of the tests, and
+`tail_gemm` the same again as a few large products over every touch set (plain XLA, no kernel).
+On the GPUs measured the kernels were at best 1.12x faster than the plain XLA program and mostly
+slower (docs/active.md). `predict_batch` is `jax.vmap(Ensemble.predict)` over a batch of touch
+sets by any of these paths (tested equal to it).
 
 Only the cross-attention architecture ('xattn') has this tail; the kernel needs the width
 and the head width to be powers of two of at least 16 (the shipped models: 128 and 32).
@@ -49,7 +52,7 @@ from jaxtouch.core.errors import JaxtouchError
 from jaxtouch.core.types import Touches
 from jaxtouch.estimator.model import MLP, AttentionBlock, ModelConfig, _grid_features, touch_token_inputs
 
-IMPLS = ("pallas", "reference", "gemm")
+IMPLS = ("pallas", "pallas_rows", "reference", "gemm")
 DEFAULT_BLOCK_ROWS = 128
 """Vertex rows per kernel program (a power of two >= 16; the vertices are padded to a multiple)."""
 DEFAULT_NUM_WARPS = 8
@@ -177,21 +180,11 @@ def tail_gemm(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array, "B 
     return _rows(cfg, w, x0[None] + jnp.einsum("bjn,bjw->bnw", a, fold_values(cfg, w["wo"], v)) + w["bo"])
 
 
-def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, looped: bool, *refs):
-    """One program: a tile of vertex rows of one member and one touch set, through the tail.
-
-    Each head's attention weights multiply that head's folded values V_h W_o,h (`fold_values`)
-    directly, and the feed-forward layer and the first two decoder layers run in `chunk`-wide
-    slices of their hidden width (h_j = act(y W1[:, j]); x += h_j W2[j, :]), so no
-    intermediate wider than the model's width is ever held and each weight is read in pieces
-    of `chunk` columns or rows. `looped`: the slices as a loop (which Triton's pipeliner can
-    prefetch), else unrolled.
-    """
-    r = dict(zip(["x0", "q", "k", "vw", "bias"] + weight_names, refs[:-1]))
-    out_ref = refs[-1]
-    width = cfg.width
-    hd = width // cfg.heads
-    dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
+def _attend(cfg: ModelConfig, t: int, r: dict):
+    """A tile of vertex rows of one member and one touch set through the cross-attention:
+    x0 + b_o + sum_h softmax(q_h k_h^T + bias) V_h W_o,h (each head's weights multiply that
+    head's folded values, `fold_values`), (rows, W)."""
+    hd = cfg.width // cfg.heads
     bias = r["bias"][...]
     x = r["x0"][...] + r["bo"][...][None, :]
     for h in range(cfg.heads):
@@ -200,7 +193,22 @@ def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, 
                                 preferred_element_type=jnp.float32) + bias[None, :]
         e = jnp.exp(s - jnp.max(s, axis=1, keepdims=True))
         a = e / jnp.sum(e, axis=1, keepdims=True)
-        x = x + dot(a, r["vw"][h * t:(h + 1) * t, :])
+        x = x + jnp.dot(a, r["vw"][h * t:(h + 1) * t, :], preferred_element_type=jnp.float32)
+    return x
+
+
+def _row_layers(cfg: ModelConfig, r: dict, x, chunk: int, looped: bool, residual=None):
+    """A tile of rows after the attention through the feed-forward layer, LayerNorm and the
+    decoder: (rows, 16).
+
+    The feed-forward layer and the first two decoder layers run in `chunk`-wide slices of
+    their hidden width (h_j = act(y W1[:, j]); x += h_j W2[j, :]), so no intermediate wider
+    than the model's width is ever held and each weight is read in pieces of `chunk` columns
+    or rows. `looped`: the slices as a loop (which Triton's pipeliner can prefetch), else
+    unrolled. `residual`: a function that reads x again for the feed-forward layer's residual
+    (so x need not stay live through it), else x itself is added.
+    """
+    dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
 
     def pair(y, first, first_bias, second):
         """sum_j act(y W[:, j] + b[j]) V[j, :] over `chunk`-wide slices j of W's columns."""
@@ -217,7 +225,7 @@ def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, 
         return functools.reduce(jnp.add, [term(slice(j * chunk, (j + 1) * chunk)) for j in range(slices)])
 
     y = _layer_norm(x, r["ln_s"][...][None, :], r["ln_b"][...][None, :])
-    x = x + pair(y, "w1", "b1", "w2") + r["b2"][...][None, :]
+    x = (x if residual is None else residual()) + pair(y, "w1", "b1", "w2") + r["b2"][...][None, :]
     f = _layer_norm(x, r["lnf_s"][...][None, :], r["lnf_b"][...][None, :])
     depth = cfg.decoder_depth
     i = 0
@@ -226,7 +234,27 @@ def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, 
         i = 2
     for i in range(i, depth):
         f = nn.gelu(dot(f, r[f"dw{i}"][...]) + r[f"db{i}"][...][None, :])
-    out_ref[...] = dot(f, r["dw_out"][...]) + r["db_out"][...][None, :]
+    return dot(f, r["dw_out"][...]) + r["db_out"][...][None, :]
+
+
+def _tail_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, t: int, looped: bool, *refs):
+    """One program: a tile of vertex rows of one member and one touch set through the whole
+    tail (`_attend`, then `_row_layers`)."""
+    r = dict(zip(["x0", "q", "k", "vw", "bias"] + weight_names, refs[:-1]))
+    refs[-1][...] = _row_layers(cfg, r, _attend(cfg, t, r), chunk, looped)
+
+
+def _attention_kernel(cfg: ModelConfig, t: int, x0_ref, q_ref, k_ref, vw_ref, bias_ref, bo_ref, out_ref):
+    """One program of the two-kernel tail's first kernel: a tile of one set's rows, attended."""
+    out_ref[...] = _attend(cfg, t, {"x0": x0_ref, "q": q_ref, "k": k_ref, "vw": vw_ref, "bias": bias_ref,
+                                    "bo": bo_ref})
+
+
+def _rows_kernel(cfg: ModelConfig, weight_names: list[str], chunk: int, looped: bool, x_ref, *refs):
+    """One program of the two-kernel tail's second kernel: a tile of rows of any sets, through
+    the row-wise layers; x is read again for the residual instead of held."""
+    r = dict(zip(weight_names, refs[:-1]))
+    refs[-1][...] = _row_layers(cfg, r, x_ref[...], chunk, looped, residual=lambda: x_ref[...])
 
 
 def fold_values(cfg: ModelConfig, wo, v) -> Float[Array, "... HT W"]:
@@ -237,6 +265,25 @@ def fold_values(cfg: ModelConfig, wo, v) -> Float[Array, "... HT W"]:
     vh = v.reshape(v.shape[:-1] + (heads, hd))                      # (..., T, H, hd)
     folded = jnp.einsum("...thd,hdw->...htw", vh, wo.reshape(heads, hd, cfg.width))
     return folded.reshape(v.shape[:-2] + (heads * v.shape[-2], cfg.width))
+
+
+def _check_tiling(cfg: ModelConfig, block_rows: int, chunk: int, num_stages: int) -> int:
+    """Raise JaxtouchError for an illegal kernel tiling; the chunk clipped to the width."""
+    if block_rows < 16 or block_rows & (block_rows - 1):
+        raise JaxtouchError(f"block_rows must be a power of two >= 16, got {block_rows}")
+    width, hidden = cfg.width, cfg.ffn_multiplier * cfg.width
+    chunk = min(chunk, width)
+    if chunk < 16 or chunk & (chunk - 1) or hidden % chunk or width % chunk:
+        raise JaxtouchError(f"chunk must be a power of two >= 16 dividing {width} and {hidden}, got {chunk}")
+    if num_stages < 1:
+        raise JaxtouchError(f"num_stages must be at least 1, got {num_stages}")
+    return chunk
+
+
+def attention_rows(n: int) -> int:
+    """Vertex rows per program of the two-kernel tail's attention kernel: the power of two in
+    [16, 128] that pads `n` vertices least (the largest of equals), e.g. 16 for 400."""
+    return min((-n % r, -r) for r in (16, 32, 64, 128))[1] * -1
 
 
 def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
@@ -265,14 +312,7 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
 
     m, n, width = x0.shape
     b, t = bias.shape
-    if block_rows < 16 or block_rows & (block_rows - 1):
-        raise JaxtouchError(f"block_rows must be a power of two >= 16, got {block_rows}")
-    hidden = cfg.ffn_multiplier * width
-    chunk = min(chunk, width)
-    if chunk < 16 or chunk & (chunk - 1) or hidden % chunk or width % chunk:
-        raise JaxtouchError(f"chunk must be a power of two >= 16 dividing {width} and {hidden}, got {chunk}")
-    if num_stages < 1:
-        raise JaxtouchError(f"num_stages must be at least 1, got {num_stages}")
+    chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
     w = {name: a for name, a in w.items() if name != "wo"}
     pad = -n % block_rows
@@ -304,6 +344,70 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     return call(x0p, qp, k, vw, bias, *[w[name] for name in names])[:, :, :n]
 
 
+def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
+                     num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
+                     num_stages: int = DEFAULT_NUM_STAGES, interpret: bool = False) -> Float[Array, "M B N 16"]:
+    """`tail_pallas` as two kernels: the cross-attention of every member x set x tile of vertex
+    rows (`attention_rows` per tile, which pads the vertices least), written to memory as
+    (M, B * N', W); then the row-wise layers over every row of every set of a member in tiles
+    of `block_rows`, with `num_warps`, `chunk`, `num_stages` as in `tail_pallas`. The rows of
+    the second kernel are not padded per set, and neither kernel holds the attention's inputs
+    and the feed-forward layer's at once; the price is one write and read of (M, B N', W).
+    """
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as pltriton
+
+    m, n, width = x0.shape
+    b, t = bias.shape
+    chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
+    vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
+    tile = attention_rows(n)
+    pad = -n % tile
+    rows = n + pad
+    x0p = jnp.pad(x0, ((0, 0), (0, pad), (0, 0)))
+    qp = jnp.pad(q, ((0, 0), (0, pad), (0, 0)))
+    attend = pl.pallas_call(
+        functools.partial(_attention_kernel, cfg, t),
+        out_shape=jax.ShapeDtypeStruct((m, b, rows, width), jnp.float32),
+        grid=(m, b, rows // tile),
+        in_specs=[
+            pl.BlockSpec((None, tile, width), lambda mi, bi, ti: (mi, ti, 0)),
+            pl.BlockSpec((None, tile, width), lambda mi, bi, ti: (mi, ti, 0)),
+            pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+            pl.BlockSpec((None, None, cfg.heads * t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+            pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
+            pl.BlockSpec((None, width), lambda mi, bi, ti: (mi, 0)),
+        ],
+        out_specs=pl.BlockSpec((None, None, tile, width), lambda mi, bi, ti: (mi, bi, ti, 0)),
+        compiler_params=pltriton.CompilerParams(num_warps=4 if tile >= 64 else 2, num_stages=1),
+        interpret=interpret,
+        name="jaxtouch_estimator_attention",
+    )
+    x = attend(x0p, qp, k, vw, bias, w["bo"]).reshape(m, b * rows, width)
+    total = b * rows
+    tail = -total % block_rows
+    x = jnp.pad(x, ((0, 0), (0, tail), (0, 0)))
+    w = {name: a for name, a in w.items() if name not in ("wo", "bo")}
+    names = sorted(w)
+
+    def member_block(a):
+        return pl.BlockSpec((None,) + a.shape[1:], lambda mi, ti, nd=a.ndim - 1: (mi,) + (0,) * nd)
+
+    layers = pl.pallas_call(
+        functools.partial(_rows_kernel, cfg, names, chunk, num_stages > 1),
+        out_shape=jax.ShapeDtypeStruct((m, total + tail, 16), jnp.float32),
+        grid=(m, (total + tail) // block_rows),
+        in_specs=[pl.BlockSpec((None, block_rows, width), lambda mi, ti: (mi, ti, 0))]
+        + [member_block(w[name]) for name in names],
+        out_specs=pl.BlockSpec((None, block_rows, 16), lambda mi, ti: (mi, ti, 0)),
+        compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=num_stages),
+        interpret=interpret,
+        name="jaxtouch_estimator_rows",
+    )
+    out = layers(x, *[w[name] for name in names])[:, :total]
+    return out.reshape(m, b, rows, 16)[:, :, :n]
+
+
 def ensemble_of(belief_fn):
     """(ensemble, params) when `belief_fn` is `functools.partial(Ensemble.belief, params)` (what
     `Estimator.belief_fn` and the rollouts build), else None."""
@@ -324,7 +428,8 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
 
     The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
     transposed to (M, B, N, 3), by the split model: 'pallas' runs the tail as one fused
-    kernel (`interpret` None: interpreted unless on a GPU), 'reference' in jax.numpy one touch
+    kernel (`interpret` None: interpreted unless on a GPU), 'pallas_rows' as two (the
+    attention, then the row-wise layers over every row: `tail_pallas_rows`), 'reference' in jax.numpy one touch
     set at a time (vmapped), 'gemm' in jax.numpy as large products over every set (`tail_gemm`).
     """
     cfg = ensemble.config
@@ -352,7 +457,8 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         bias = jnp.where(jnp.pad(valid, ((0, 0), (0, tp - t))), 0.0, _NEG).astype(jnp.float32)
         if interpret is None:
             interpret = jax.default_backend() != "gpu"
-        out = tail_pallas(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
-                          block_rows=block_rows, num_warps=num_warps, chunk=chunk, num_stages=num_stages,
-                          interpret=interpret)
+        kernel = tail_pallas if impl == "pallas" else tail_pallas_rows
+        out = kernel(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
+                     block_rows=block_rows, num_warps=num_warps, chunk=chunk, num_stages=num_stages,
+                     interpret=interpret)
     return centre[None, :, None, :] + cfg.position_scale * out[..., :3]

@@ -47,13 +47,17 @@ def _batch(vertices, counts, capacity):
 
 @pytest.mark.parametrize("impl,block_rows,tiling", [("reference", 16, {}), ("gemm", 16, {}),
                                                     ("pallas", 16, {"chunk": 16}), ("pallas", 32, {"chunk": 64}),
-                                                    ("pallas", 16, {"chunk": 16, "num_stages": 2})])
+                                                    ("pallas", 16, {"chunk": 16, "num_stages": 2}),
+                                                    ("pallas_rows", 32, {"chunk": 16}),
+                                                    ("pallas_rows", 64, {"chunk": 64, "num_stages": 2})])
 def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     ens, params, vertices = rope
     # No touches (only the null token), some, and a full set; capacity 5 -> 6 tokens, padded to 16;
     # 40 vertices are not a multiple of 16 or 32 rows; a chunk of 16 slices the feed-forward
     # layer (64 wide) in four and the decoder's first layer (32) in two, 64 means whole; two
-    # pipeline stages run the slices as a loop.
+    # pipeline stages run the slices as a loop. The two-kernel tail's second kernel runs over the
+    # 3 x 48 attended rows (40 padded to the attention's 16-row tiles) in tiles that straddle two
+    # sets and pad the last one (32 rows: 144 -> 160; 64: 144 -> 192).
     batch = _batch(vertices, [0, 2, 5], capacity=5)
     plain = jnp.moveaxis(jax.vmap(ens.predict, in_axes=(None, 0))(params, batch), 0, 1)
     predict = functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows, **tiling)
@@ -109,12 +113,14 @@ def test_unsupported_models_and_beliefs_are_one_line_errors(rope):
     assert fused.ensemble_of(lambda t: ens.belief(params, t)) is None
 
 
-def test_the_kernel_lowers_to_triton_for_a_gpu():
-    """The kernel's Triton lowering (what a GPU compiles) runs here without a GPU: every
-    operation of the kernel has a Triton lowering and the block shapes are legal."""
+@pytest.mark.parametrize("impl,kernels", [("pallas", ["jaxtouch_estimator_tail"]),
+                                          ("pallas_rows", ["jaxtouch_estimator_attention", "jaxtouch_estimator_rows"])])
+def test_the_kernel_lowers_to_triton_for_a_gpu(impl, kernels):
+    """The kernels' Triton lowering (what a GPU compiles) runs here without a GPU: every
+    operation of a kernel has a Triton lowering and the block shapes are legal."""
     ens = Ensemble(ModelConfig(grid_shape=(20, 20)))                    # the shipped cloth architecture
     params = jax.eval_shape(lambda: ens.init(jax.random.key(0), 5))
     batch = jax.tree.map(lambda x: jnp.stack([x] * 4), Touches.empty(15))
-    f = jax.jit(functools.partial(fused.predict_batch, ens, impl="pallas", interpret=False))
+    f = jax.jit(functools.partial(fused.predict_batch, ens, impl=impl, interpret=False))
     text = f.trace(params, batch).lower(lowering_platforms=("cuda",)).as_text()
-    assert "jaxtouch_estimator_tail" in text and "triton" in text.lower()
+    assert all(k in text for k in kernels) and "triton" in text.lower()
