@@ -7,7 +7,9 @@ shipped 5-member estimator, K = 15, 400 candidates x 4 draws) by XLA (`xla`), by
 model with its tail as large XLA products (`gemm`) and with the fused Pallas tail (`pallas`,
 `pallas_rows`), runs each a few times under `jax.profiler.trace`, and prints for each step its
 kernels' device time per step (summed over the kernels of one name), largest first, with
-their share of the step's device time.
+their share of the step's device time; beside it the span from the first kernel's start to the
+last one's end and the wall-clock time of a step (median of 10, outside the profiler), so that
+idle time between kernels shows.
 """
 
 from __future__ import annotations
@@ -16,8 +18,10 @@ import argparse
 import collections
 import functools
 import glob
+import statistics
 import sys
 import tempfile
+import time
 
 
 def main(argv=None) -> int:
@@ -53,12 +57,18 @@ def main(argv=None) -> int:
     for name in args.steps.split(","):
         step = jax.jit(steps[name]).lower(touches, vertices, offsets).compile()
         jax.block_until_ready(step(touches, vertices, offsets))
+        walls = []
+        for _ in range(10):
+            t0 = time.perf_counter()
+            jax.block_until_ready(step(touches, vertices, offsets))
+            walls.append(time.perf_counter() - t0)
         out = tempfile.mkdtemp()
         with jax.profiler.trace(out):
             for _ in range(args.repeats):
                 jax.block_until_ready(step(touches, vertices, offsets))
         (path,) = glob.glob(f"{out}/**/*.xplane.pb", recursive=True)
         per_kernel = collections.Counter()
+        starts, ends = [], []
         for plane in ProfileData.from_file(path).planes:
             if not plane.name.startswith("/device:GPU"):
                 continue
@@ -67,12 +77,16 @@ def main(argv=None) -> int:
                     continue
                 for event in line.events:
                     per_kernel[event.name] += event.duration_ns / args.repeats
+                    starts.append(event.start_ns)
+                    ends.append(event.end_ns)
         total = sum(per_kernel.values())
         if not total:
             lines = {pl.name: [ln.name for ln in pl.lines] for pl in ProfileData.from_file(path).planes}
             print(f"\n{name}: no device kernels found; the profile's planes and lines: {lines}")
             continue
-        print(f"\n{name}: {total / 1e6:.2f} ms of device time per step, {len(per_kernel)} kernels")
+        span = (max(ends) - min(starts)) / args.repeats
+        print(f"\n{name}: {total / 1e6:.2f} ms of device time per step, {len(per_kernel)} kernels; first kernel "
+              f"to last {span / 1e6:.2f} ms per step; wall clock {statistics.median(walls) * 1e3:.2f} ms per step")
         for kernel, ns in per_kernel.most_common(args.top):
             print(f"  {ns / 1e6:8.3f} ms {100 * ns / total:5.1f} %  {kernel[:110]}")
     return 0
