@@ -283,7 +283,7 @@ def _check_tiling(cfg: ModelConfig, block_rows: int, chunk: int, num_stages: int
 def attention_rows(n: int) -> int:
     """Vertex rows per program of the two-kernel tail's attention kernel: the power of two in
     [16, 128] that pads `n` vertices least (the largest of equals), e.g. 16 for 400."""
-    return min((-n % r, -r) for r in (16, 32, 64, 128))[1] * -1
+    return -min((-n % r, -r) for r in (16, 32, 64, 128))[1]
 
 
 def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,

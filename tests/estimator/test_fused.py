@@ -68,6 +68,11 @@ def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     assert float(jnp.max(jnp.abs(plain[:, 0] - plain[:, 2]))) > 1000 * FUSED_ATOL
 
 
+def test_the_attention_kernel_tiles_pad_the_vertices_least():
+    # cloth 400 = 25 x 16; 441 pads to 448 by 16, 32 or 64 rows (the largest wins); 125 -> 128.
+    assert [fused.attention_rows(n) for n in (400, 441, 125, 40, 128)] == [16, 64, 128, 16, 128]
+
+
 def test_fused_oracle_equals_the_vectorized_oracle(rope):
     ens, params, vertices = rope
     belief_fn = functools.partial(ens.belief, params)
