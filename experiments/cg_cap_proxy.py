@@ -10,6 +10,7 @@ answered by `backend_agreement.py` on a MJX-warp set (tools/gpu_host/regenerate.
 
     python experiments/cg_cap_proxy.py --n 96 --caps 20,100 --out results/cg_cap/seed0
     python experiments/cg_cap_proxy.py --n 96 --seed 1 --caps 20 --out results/cg_cap/seed1
+    python experiments/cg_cap_proxy.py --object softbody --n 96 --caps 20,100 --out results/cg_cap/softbody_seed0
 
 Writes <out>/<solver>.npz for each solver (resumable: a finished one is kept) and <out>/agreement.json
 (only the JSON is committed).
@@ -22,8 +23,8 @@ import sys
 import time
 
 
-def _simulate(solver: str, n: int, seed: int, workers: int):
-    """A C MuJoCo cloth dataset with `solver`: 'newton' or 'cgN' (CG at most N iterations)."""
+def _simulate(obj: str, solver: str, n: int, seed: int, workers: int):
+    """A C MuJoCo dataset of `obj` with `solver`: 'newton' or 'cgN' (CG at most N iterations)."""
     import mujoco
 
     from jaxtouch.sim import scenes
@@ -40,13 +41,15 @@ def _simulate(solver: str, n: int, seed: int, workers: int):
 
     scenes.Scene.model = model          # the C backend builds each thread's model through it
     try:
-        return simulate("cloth", n, seed=seed, backend="c", workers=workers)
+        return simulate(obj, n, seed=seed, backend="c", workers=workers)
     finally:
         scenes.Scene.model = plain
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--object", default="cloth", choices=("cloth", "softbody"),
+                   help="the object (default cloth; the soft body's MJX-warp CG runs uncapped, at 100)")
     p.add_argument("--n", type=int, default=96, help="configurations per solver (default 96)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--caps", default="20,100", help="CG iteration caps, comma-separated (default 20,100)")
@@ -73,11 +76,11 @@ def main(argv=None) -> int:
             sets[solver] = data.load_dataset(path)
             continue
         t = time.perf_counter()
-        sets[solver] = _simulate(solver, args.n, args.seed, args.workers)
+        sets[solver] = _simulate(args.object, solver, args.n, args.seed, args.workers)
         seconds[solver] = time.perf_counter() - t
         data.save_dataset(sets[solver], path)
         print(f"{solver}: {args.n} configurations in {seconds[solver]:.0f} s", flush=True)
-    record = {"n": args.n, "seed": args.seed, "workers": args.workers, "seconds": seconds, "pairs": {}}
+    record = {"object": args.object, "n": args.n, "seed": args.seed, "workers": args.workers, "seconds": seconds, "pairs": {}}
     pairs = [(f"cg{c}", "newton") for c in caps] + [(f"cg{c}", f"cg{max(caps)}") for c in caps if c != max(caps)]
     for a, b in pairs:
         result = backend_agreement(sets[a], sets[b])
