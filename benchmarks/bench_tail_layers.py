@@ -29,6 +29,11 @@ def main(argv=None) -> int:
     p.add_argument("--stages", type=int, default=1)
     p.add_argument("--repeats", type=int, default=10)
     args = p.parse_args(argv)
+    br = args.block_rows
+    if br < 16 or br & (br - 1) or args.rows < br or args.rows % br:
+        p.error(f"--block-rows must be a power of two >= 16 dividing --rows ({args.rows}), got {br}")
+    if args.warps < 1 or args.stages < 1 or args.repeats < 1:
+        p.error("--warps, --stages and --repeats must be at least 1")
 
     import flax.linen as nn
     import jax
@@ -36,7 +41,7 @@ def main(argv=None) -> int:
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as pltriton
 
-    r, w, h, br = args.rows, 128, 256, args.block_rows
+    r, w, h = args.rows, 128, 256
     ks = jax.random.split(jax.random.key(0), 6)
     x = jax.random.normal(ks[0], (r, w), jnp.float32)
     w1 = jax.random.normal(ks[1], (w, h), jnp.float32) / w ** 0.5
@@ -85,12 +90,10 @@ def main(argv=None) -> int:
             acc = acc + dot(nn.gelu(dot(y, w1_ref[:, cols], dtype) + b1_ref[cols][None, :]), w2_ref[cols, :], dtype)
         o_ref[...] = x_ref[...] + acc + b2_ref[...][None, :]
 
-    rows = []
-    gelu = nn.gelu
     cases = [
         ("xla_dot", jax.jit(lambda v, a: v @ a), (x, wsq), 2 * r * w * w, r * (w + w) * 4),
-        ("xla_layer", jax.jit(lambda v, a, b: gelu(v @ a + b)), (x, w1, b1), 2 * r * w * h, r * (w + h) * 4),
-        ("xla_ffn", jax.jit(lambda v, a, b, c, d: v + gelu(ln(v) @ a + b) @ c + d), (x, w1, b1, w2, b2),
+        ("xla_layer", jax.jit(lambda v, a, b: nn.gelu(v @ a + b)), (x, w1, b1), 2 * r * w * h, r * (w + h) * 4),
+        ("xla_ffn", jax.jit(lambda v, a, b, c, d: v + nn.gelu(ln(v) @ a + b) @ c + d), (x, w1, b1, w2, b2),
          4 * r * w * h, r * 2 * w * 4),
     ]
     for name, dtype in (("", jnp.float32), ("_bf16", jnp.bfloat16)):
@@ -114,7 +117,6 @@ def main(argv=None) -> int:
         base = name.removeprefix("xla_").removesuffix("_bf16")
         reference.setdefault(base, out)
         diff = float(jnp.max(jnp.abs(out - reference[base])))
-        rows.append(name)
         print(f"{name:<11} {s * 1e3:8.3f} ms  {flops / s / 1e12:7.1f} TFLOP/s  {nbytes / s / 1e9:7.1f} GB/s  "
               f"max |diff| vs XLA {diff:.1e}")
     return 0

@@ -26,10 +26,15 @@ import time
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", default="xla,gemm,pallas")
+    p.add_argument("--steps", default="xla,gemm,pallas", help="comma-separated: xla, gemm, pallas, pallas_rows")
     p.add_argument("--top", type=int, default=12)
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args(argv)
+    known = ("xla", "gemm", "pallas", "pallas_rows")
+    if not all(step in known for step in args.steps.split(",")):
+        p.error(f"--steps: {args.steps!r} is not a comma-separated list of {', '.join(known)}")
+    if args.top < 1 or args.repeats < 1:
+        p.error("--top and --repeats must be at least 1")
 
     import jax
     import jax.numpy as jnp
