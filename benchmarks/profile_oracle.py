@@ -23,16 +23,18 @@ import sys
 import tempfile
 import time
 
+STEPS = ("xla", "gemm", "pallas", "pallas_rows")
+"""The oracle step by XLA, or by the split model with each of `jaxtouch.estimator.fused`'s tails."""
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", default="xla,gemm,pallas", help="comma-separated: xla, gemm, pallas, pallas_rows")
+    p.add_argument("--steps", default="xla,gemm,pallas", help=f"comma-separated: {', '.join(STEPS)}")
     p.add_argument("--top", type=int, default=12)
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args(argv)
-    known = ("xla", "gemm", "pallas", "pallas_rows")
-    if not all(step in known for step in args.steps.split(",")):
-        p.error(f"--steps: {args.steps!r} is not a comma-separated list of {', '.join(known)}")
+    if not all(step in STEPS for step in args.steps.split(",")):
+        p.error(f"--steps: {args.steps!r} is not a comma-separated list of {', '.join(STEPS)}")
     if args.top < 1 or args.repeats < 1:
         p.error("--top and --repeats must be at least 1")
 
@@ -52,15 +54,16 @@ def main(argv=None) -> int:
     vertices = jnp.asarray(data.load("cloth").test.positions[0])
     touches = random_touches(jax.random.key(3), vertices, 14, 15)
     offsets = oracle.variant_offsets("expected", jax.random.key(4), oracle.DEFAULT_DRAWS, None, None, None)
-    steps = {
-        "xla": lambda t, v, e: oracle.candidate_errors(belief, t, v, e),
-        "gemm": lambda t, v, e: oracle.candidate_errors_fused(belief, t, v, e, tail="gemm"),
-        "pallas": lambda t, v, e: oracle.candidate_errors_fused(belief, t, v, e, tail="pallas"),
-        "pallas_rows": lambda t, v, e: oracle.candidate_errors_fused(belief, t, v, e, tail="pallas_rows"),
-    }
+
+    def step_of(name):
+        """The oracle step by XLA ('xla') or by the split model with that tail."""
+        if name == "xla":
+            return lambda t, v, e: oracle.candidate_errors(belief, t, v, e)
+        return lambda t, v, e: oracle.candidate_errors_fused(belief, t, v, e, tail=name)
+
     print(f"device {jax.devices()[0].device_kind}; cloth, {spec.n_vertices} candidates x {offsets.shape[0]} draws")
     for name in args.steps.split(","):
-        step = jax.jit(steps[name]).lower(touches, vertices, offsets).compile()
+        step = jax.jit(step_of(name)).lower(touches, vertices, offsets).compile()
         jax.block_until_ready(step(touches, vertices, offsets))
         walls = []
         for _ in range(10):

@@ -286,6 +286,35 @@ def attention_rows(n: int) -> int:
     return -min((-n % r, -r) for r in (16, 32, 64, 128))[1]
 
 
+def _pad_vertices(a, multiple: int):
+    """(M, N, W) with zero rows appended up to a multiple of `multiple` vertices."""
+    return jnp.pad(a, ((0, 0), (0, -a.shape[1] % multiple), (0, 0)))
+
+
+def _attention_specs(cfg: ModelConfig, rows: int, t: int) -> list:
+    """BlockSpecs of x0, q, k, the folded values and the bias, for a grid (member, set, tile of
+    `rows` vertex rows)."""
+    from jax.experimental import pallas as pl
+
+    width = cfg.width
+    return [
+        pl.BlockSpec((None, rows, width), lambda mi, bi, ti: (mi, ti, 0)),
+        pl.BlockSpec((None, rows, width), lambda mi, bi, ti: (mi, ti, 0)),
+        pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+        pl.BlockSpec((None, None, cfg.heads * t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
+        pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
+    ]
+
+
+def _member_spec(a):
+    """BlockSpec of a weight stacked over members: the whole of one member's, for a grid whose
+    first axis is the member."""
+    from jax.experimental import pallas as pl
+
+    nd = a.ndim - 1
+    return pl.BlockSpec((None,) + a.shape[1:], lambda mi, *_: (mi,) + (0,) * nd)
+
+
 def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
                 num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
                 num_stages: int = DEFAULT_NUM_STAGES, interpret: bool = False) -> Float[Array, "M B N 16"]:
@@ -310,27 +339,15 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as pltriton
 
-    m, n, width = x0.shape
+    m, n, _ = x0.shape
     b, t = bias.shape
     chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
     w = {name: a for name, a in w.items() if name != "wo"}
-    pad = -n % block_rows
-    x0p = jnp.pad(x0, ((0, 0), (0, pad), (0, 0)))
-    qp = jnp.pad(q, ((0, 0), (0, pad), (0, 0)))
-    rows = n + pad
+    x0p, qp = _pad_vertices(x0, block_rows), _pad_vertices(q, block_rows)
+    rows = x0p.shape[1]
     names = sorted(w)                                      # the kernel takes the weights in this order
-
-    def member_block(a):
-        return pl.BlockSpec((None,) + a.shape[1:], lambda mi, bi, ti, nd=a.ndim - 1: (mi,) + (0,) * nd)
-
-    in_specs = [
-        pl.BlockSpec((None, block_rows, width), lambda mi, bi, ti: (mi, ti, 0)),
-        pl.BlockSpec((None, block_rows, width), lambda mi, bi, ti: (mi, ti, 0)),
-        pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
-        pl.BlockSpec((None, None, cfg.heads * t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
-        pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
-    ] + [member_block(w[name]) for name in names]
+    in_specs = _attention_specs(cfg, block_rows, t) + [_member_spec(w[name]) for name in names]
     call = pl.pallas_call(
         functools.partial(_tail_kernel, cfg, names, chunk, t, num_stages > 1),
         out_shape=jax.ShapeDtypeStruct((m, b, rows, 16), jnp.float32),
@@ -362,22 +379,13 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
     chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
     tile = attention_rows(n)
-    pad = -n % tile
-    rows = n + pad
-    x0p = jnp.pad(x0, ((0, 0), (0, pad), (0, 0)))
-    qp = jnp.pad(q, ((0, 0), (0, pad), (0, 0)))
+    x0p, qp = _pad_vertices(x0, tile), _pad_vertices(q, tile)
+    rows = x0p.shape[1]
     attend = pl.pallas_call(
         functools.partial(_attention_kernel, cfg, t),
         out_shape=jax.ShapeDtypeStruct((m, b, rows, width), jnp.float32),
         grid=(m, b, rows // tile),
-        in_specs=[
-            pl.BlockSpec((None, tile, width), lambda mi, bi, ti: (mi, ti, 0)),
-            pl.BlockSpec((None, tile, width), lambda mi, bi, ti: (mi, ti, 0)),
-            pl.BlockSpec((None, None, t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
-            pl.BlockSpec((None, None, cfg.heads * t, width), lambda mi, bi, ti: (mi, bi, 0, 0)),
-            pl.BlockSpec((None, t), lambda mi, bi, ti: (bi, 0)),
-            pl.BlockSpec((None, width), lambda mi, bi, ti: (mi, 0)),
-        ],
+        in_specs=_attention_specs(cfg, tile, t) + [_member_spec(w["bo"])],
         out_specs=pl.BlockSpec((None, None, tile, width), lambda mi, bi, ti: (mi, bi, ti, 0)),
         compiler_params=pltriton.CompilerParams(num_warps=4 if tile >= 64 else 2, num_stages=1),
         interpret=interpret,
@@ -389,16 +397,12 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
     x = jnp.pad(x, ((0, 0), (0, tail), (0, 0)))
     w = {name: a for name, a in w.items() if name not in ("wo", "bo")}
     names = sorted(w)
-
-    def member_block(a):
-        return pl.BlockSpec((None,) + a.shape[1:], lambda mi, ti, nd=a.ndim - 1: (mi,) + (0,) * nd)
-
     layers = pl.pallas_call(
         functools.partial(_rows_kernel, cfg, names, chunk, num_stages > 1),
         out_shape=jax.ShapeDtypeStruct((m, total + tail, 16), jnp.float32),
         grid=(m, (total + tail) // block_rows),
         in_specs=[pl.BlockSpec((None, block_rows, width), lambda mi, ti: (mi, ti, 0))]
-        + [member_block(w[name]) for name in names],
+        + [_member_spec(w[name]) for name in names],
         out_specs=pl.BlockSpec((None, block_rows, 16), lambda mi, ti: (mi, ti, 0)),
         compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=num_stages),
         interpret=interpret,
