@@ -13,7 +13,9 @@ Five ways:
               candidate x draw x member (`impl='fused'`, `jaxtouch.estimator.fused`), or as two
               (`--fused-tails pallas_rows`: the attention, then the row-wise layers over every
               row), timed for each kernel tiling of `--fused-tilings` (rows per program x warps
-              x hidden columns per slice [x pipeline stages]); GPU only by
+              x hidden columns per slice [x pipeline stages]), or as those two with the second
+              on Hopper's tensor cores (`--fused-tails hopper`, `jaxtouch.estimator.hopper`,
+              no tiling); GPU only by
               default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
   split       the fused path's split model (touch-independent query work once, values folded into
               the output projection) with its tail in plain XLA, no kernel: one touch set at a
@@ -95,7 +97,8 @@ def main(argv=None) -> int:
                         "stages of the slice loop; 1, the default: unrolled)")
     p.add_argument("--fused-tails", default="pallas",
                    help="comma-separated tails of the fused oracle to time at every tiling: pallas (one "
-                        "kernel), pallas_rows (an attention kernel, then a row-wise kernel)")
+                        "kernel), pallas_rows (an attention kernel, then a row-wise kernel), hopper (the "
+                        "row-wise kernel on Hopper's tensor cores; timed once, the tilings do not apply)")
     p.add_argument("--split", action="store_true",
                    help="also time the split model with its tail in plain XLA (the fused path without its kernel)")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
@@ -107,8 +110,8 @@ def main(argv=None) -> int:
             p.error(f"--fused-tilings: {tiling!r} is not ROWSxWARPSxCHUNK[xSTAGES] (positive integers)")
         tilings.append((tiling, *[int(f) for f in fields], *([1] if len(fields) == 3 else [])))
     tails = args.fused_tails.split(",")
-    if not all(t in ("pallas", "pallas_rows") for t in tails):
-        p.error(f"--fused-tails: {args.fused_tails!r} is not a comma-separated list of pallas, pallas_rows")
+    if not all(t in ("pallas", "pallas_rows", "hopper") for t in tails):
+        p.error(f"--fused-tails: {args.fused_tails!r} is not a comma-separated list of pallas, pallas_rows, hopper")
 
     from jaxtouch.active import acquisition, oracle
     from jaxtouch.active.rollout import PolicyContext, choose
@@ -221,7 +224,7 @@ def main(argv=None) -> int:
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
         for tail in tails:
-            for tiling, rows, warps, chunk, stages in tilings:
+            for tiling, rows, warps, chunk, stages in (tilings if tail != "hopper" else [("-",) + (None,) * 4]):
                 fn = jax.jit(functools.partial(split_step, tail=tail, block_rows=rows, num_warps=warps,
                                                chunk=chunk, num_stages=stages))
                 run = {"tail": tail, "tiling": tiling}

@@ -5,7 +5,7 @@
 Builds the expected oracle step of `benchmarks/bench_oracle.py`'s default setup (cloth, the
 shipped 5-member estimator, K = 15, 400 candidates x 4 draws) by XLA (`xla`), by the split
 model with its tail as large XLA products (`gemm`) and with the fused Pallas tail (`pallas`,
-`pallas_rows`), runs each a few times under `jax.profiler.trace`, and prints for each step its
+`pallas_rows`, `hopper`), runs each a few times under `jax.profiler.trace`, and prints for each step its
 kernels' device time per step (summed over the kernels of one name), largest first, with
 their share of the step's device time; beside it the span from the first kernel's start to the
 last one's end and the wall-clock time of a step (median of 10, outside the profiler), so that
@@ -23,7 +23,7 @@ import sys
 import tempfile
 import time
 
-STEPS = ("xla", "gemm", "pallas", "pallas_rows")
+STEPS = ("xla", "gemm", "pallas", "pallas_rows", "hopper")
 """The oracle step by XLA, or by the split model with each of `jaxtouch.estimator.fused`'s tails."""
 
 

@@ -173,7 +173,8 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
     by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`, `num_stages`: its kernel's
     tiling, None: the defaults there; `tail`: 'pallas' (one kernel), 'pallas_rows' (two: the
-    attention, then the row-wise layers), or the split model's tail in plain XLA, 'reference'
+    attention, then the row-wise layers), 'hopper' (those two, the second on Hopper's tensor
+    cores: `jaxtouch.estimator.hopper`), or the split model's tail in plain XLA, 'reference'
     (one touch set at a time) or 'gemm' (large products over every set))."""
     from jaxtouch.estimator import fused
 

@@ -19,7 +19,9 @@ its values already multiplied by the output projection (`fold_values`, once per 
 member's weights, runs the feed-forward layer and the decoder's first two layers in slices of
 their hidden width, and writes only the 3D output. `tail_pallas_rows` is the same tail as two
 kernels (the attention written to memory, then the row-wise layers over every row of every set),
-`tail_reference` the same arithmetic in plain jax.numpy, the reference of the tests, and
+`tail_hopper` the two kernels with the second written for Hopper's tensor cores
+(`jaxtouch.estimator.hopper`), `tail_reference` the same arithmetic in plain jax.numpy, the
+reference of the tests, and
 `tail_gemm` the same again as a few large products over every touch set (plain XLA, no kernel).
 On the GPUs measured the kernels were at best 1.12x faster than the plain XLA program and mostly
 slower (docs/active.md). `predict_batch` is `jax.vmap(Ensemble.predict)` over a batch of touch
@@ -52,7 +54,7 @@ from jaxtouch.core.errors import JaxtouchError
 from jaxtouch.core.types import Touches
 from jaxtouch.estimator.model import MLP, AttentionBlock, ModelConfig, _grid_features, touch_token_inputs
 
-IMPLS = ("pallas", "pallas_rows", "reference", "gemm")
+IMPLS = ("pallas", "pallas_rows", "hopper", "reference", "gemm")
 DEFAULT_BLOCK_ROWS = 128
 """Vertex rows per kernel program (a power of two >= 16; the vertices are padded to a multiple)."""
 DEFAULT_NUM_WARPS = 8
@@ -361,22 +363,14 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     return call(x0p, qp, k, vw, bias, *[w[name] for name in names])[:, :, :n]
 
 
-def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
-                     num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
-                     num_stages: int = DEFAULT_NUM_STAGES, interpret: bool = False) -> Float[Array, "M B N 16"]:
-    """`tail_pallas` as two kernels: the cross-attention of every member x set x tile of vertex
-    rows (`attention_rows` per tile, which pads the vertices least), written to memory as
-    (M, B * N', W); then the row-wise layers over every row of every set of a member in tiles
-    of `block_rows`, with `num_warps`, `chunk`, `num_stages` as in `tail_pallas`. The rows of
-    the second kernel are not padded per set, and neither kernel holds the attention's inputs
-    and the feed-forward layer's at once; the price is one write and read of (M, B N', W).
-    """
+def _attention_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, interpret: bool):
+    """The two-kernel tails' first kernel: the cross-attention of every member x set x tile of
+    vertex rows (`attention_rows` per tile), -> ((M, B * N', W), N') with N' the padded vertices."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as pltriton
 
     m, n, width = x0.shape
     b, t = bias.shape
-    chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
     tile = attention_rows(n)
     x0p, qp = _pad_vertices(x0, tile), _pad_vertices(q, tile)
@@ -391,7 +385,26 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
         interpret=interpret,
         name="jaxtouch_estimator_attention",
     )
-    x = attend(x0p, qp, k, vw, bias, w["bo"]).reshape(m, b * rows, width)
+    return attend(x0p, qp, k, vw, bias, w["bo"]).reshape(m, b * rows, width), rows
+
+
+def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
+                     num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
+                     num_stages: int = DEFAULT_NUM_STAGES, interpret: bool = False) -> Float[Array, "M B N 16"]:
+    """`tail_pallas` as two kernels: the cross-attention of every member x set x tile of vertex
+    rows (`attention_rows` per tile, which pads the vertices least), written to memory as
+    (M, B * N', W); then the row-wise layers over every row of every set of a member in tiles
+    of `block_rows`, with `num_warps`, `chunk`, `num_stages` as in `tail_pallas`. The rows of
+    the second kernel are not padded per set, and neither kernel holds the attention's inputs
+    and the feed-forward layer's at once; the price is one write and read of (M, B N', W).
+    """
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as pltriton
+
+    m, n, width = x0.shape
+    b = bias.shape[0]
+    chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
+    x, rows = _attention_rows(cfg, w, x0, q, k, v, bias, interpret)
     total = b * rows
     tail = -total % block_rows
     x = jnp.pad(x, ((0, 0), (0, tail), (0, 0)))
@@ -410,6 +423,31 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
     )
     out = layers(x, *[w[name] for name in names])[:, :total]
     return out.reshape(m, b, rows, 16)[:, :, :n]
+
+
+def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool = False,
+                **_tiling) -> Float[Array, "M B N 3"]:
+    """`tail_pallas_rows` with its second kernel on Hopper's tensor cores (`hopper.rows`: wgmma
+    from shared memory, the weights streamed by the TMA unit; Pallas's Mosaic GPU backend).
+    The tiling arguments of the Triton kernels do not apply (the attention kernel picks its
+    own); `interpret`: both kernels in Pallas's interpreters (the Hopper one needs jax >= 0.11).
+    Returns the decoder's output (M, B, N, 3)."""
+    from jaxtouch.estimator import hopper
+
+    hopper.check_supported(cfg)
+    params = None
+    if interpret:
+        params = hopper.interpreter()
+        if params is None:
+            raise JaxtouchError("the Hopper tail runs on a CPU only in Pallas's GPU interpreter, which "
+                                f"this JAX ({jax.__version__}) lacks (jax >= 0.11); use impl='pallas_rows'")
+    m, n, _ = x0.shape
+    b = bias.shape[0]
+    x, rows = _attention_rows(cfg, w, x0, q, k, v, bias, interpret)
+    total = b * rows
+    x = jnp.pad(x, ((0, 0), (0, -total % hopper.TILE), (0, 0)))
+    out = hopper.rows(x, *hopper.pack_weights(w), interpret=params)[:, :total, :3]
+    return out.reshape(m, b, rows, 3)[:, :, :n]
 
 
 def ensemble_of(belief_fn):
@@ -433,7 +471,8 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
     The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
     transposed to (M, B, N, 3), by the split model: 'pallas' runs the tail as one fused
     kernel (`interpret` None: interpreted unless on a GPU), 'pallas_rows' as two (the
-    attention, then the row-wise layers over every row: `tail_pallas_rows`), 'reference' in jax.numpy one touch
+    attention, then the row-wise layers over every row: `tail_pallas_rows`), 'hopper' as those
+    two with the second on Hopper's tensor cores (`tail_hopper`), 'reference' in jax.numpy one touch
     set at a time (vmapped), 'gemm' in jax.numpy as large products over every set (`tail_gemm`).
     """
     cfg = ensemble.config
@@ -461,7 +500,7 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         bias = jnp.where(jnp.pad(valid, ((0, 0), (0, tp - t))), 0.0, _NEG).astype(jnp.float32)
         if interpret is None:
             interpret = jax.default_backend() != "gpu"
-        kernel = tail_pallas if impl == "pallas" else tail_pallas_rows
+        kernel = {"pallas": tail_pallas, "pallas_rows": tail_pallas_rows, "hopper": tail_hopper}[impl]
         out = kernel(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
                      block_rows=block_rows, num_warps=num_warps, chunk=chunk, num_stages=num_stages,
                      interpret=interpret)
