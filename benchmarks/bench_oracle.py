@@ -15,7 +15,7 @@ Five ways:
               row), timed for each kernel tiling of `--fused-tilings` (rows per program x warps
               x hidden columns per slice [x pipeline stages]), or as those two with the second
               on Hopper's tensor cores (`--fused-tails hopper`, `jaxtouch.estimator.hopper`,
-              no tiling); GPU only by
+              timed for each attention tile of `--attention-tiles`); GPU only by
               default (`--fused on` elsewhere runs Pallas's interpreter: correct, not fast)
   split       the fused path's split model (touch-independent query work once, values folded into
               the output projection) with its tail in plain XLA, no kernel: one touch set at a
@@ -99,6 +99,9 @@ def main(argv=None) -> int:
                    help="comma-separated tails of the fused oracle to time at every tiling: pallas (one "
                         "kernel), pallas_rows (an attention kernel, then a row-wise kernel), hopper (the "
                         "row-wise kernel on Hopper's tensor cores; timed once, the tilings do not apply)")
+    p.add_argument("--attention-tiles", default="auto",
+                   help="comma-separated vertex rows per program of the hopper tail's attention kernel, one "
+                        "run each (powers of two >= 16; auto: the fewest padded rows)")
     p.add_argument("--split", action="store_true",
                    help="also time the split model with its tail in plain XLA (the fused path without its kernel)")
     p.add_argument("--json", default=None, help="write the numbers to this JSON file")
@@ -112,6 +115,11 @@ def main(argv=None) -> int:
     tails = args.fused_tails.split(",")
     if not all(t in ("pallas", "pallas_rows", "hopper") for t in tails):
         p.error(f"--fused-tails: {args.fused_tails!r} is not a comma-separated list of pallas, pallas_rows, hopper")
+    attention_tiles = []
+    for a in args.attention_tiles.split(","):
+        if a != "auto" and not (a.isdigit() and int(a) >= 16 and int(a) & (int(a) - 1) == 0):
+            p.error(f"--attention-tiles: {a!r} is not auto or a power of two >= 16")
+        attention_tiles.append(None if a == "auto" else int(a))
 
     from jaxtouch.active import acquisition, oracle
     from jaxtouch.active.rollout import PolicyContext, choose
@@ -224,9 +232,12 @@ def main(argv=None) -> int:
     fused_runs = []
     if args.fused == "on" or (args.fused == "auto" and jax.default_backend() == "gpu"):
         for tail in tails:
-            for tiling, rows, warps, chunk, stages in (tilings if tail != "hopper" else [("-",) + (None,) * 4]):
-                fn = jax.jit(functools.partial(split_step, tail=tail, block_rows=rows, num_warps=warps,
-                                               chunk=chunk, num_stages=stages))
+            runs = [(tiling, {"block_rows": rows, "num_warps": warps, "chunk": chunk, "num_stages": stages})
+                    for tiling, rows, warps, chunk, stages in tilings]
+            if tail == "hopper":
+                runs = [(f"attention {a or 'auto'}", {"attention_tile": a}) for a in attention_tiles]
+            for tiling, options in runs:
+                fn = jax.jit(functools.partial(split_step, tail=tail, **options))
                 run = {"tail": tail, "tiling": tiling}
                 t0 = time.perf_counter()
                 try:

@@ -8,8 +8,11 @@ per step). This times, on random float32 data of those shapes, one kernel per li
   dot       Pallas: x @ W (128 -> 128), the bare product
   layer     Pallas: gelu(x @ W1 + b1) (128 -> 256)
   ffn       Pallas: x + gelu(LN(x) @ W1 + b1) @ W2 + b2 with the hidden width in 32-wide slices
-and the Pallas ones again with bfloat16 operands (float32 accumulation), each as ms,
-TFLOP/s (the products' FLOPs) and GB/s (the rows read and written once).
+and the Pallas ones again with bfloat16 operands (float32 accumulation); then the whole
+row-wise chain of the tail (the feed-forward layer, LayerNorm, the decoder: `fused._rows`):
+  xla_rows     by XLA
+  hopper_rows  by the Hopper kernel (`jaxtouch.estimator.hopper`: wgmma, Mosaic GPU; Hopper only)
+each as ms, TFLOP/s (the products' FLOPs) and GB/s (the rows read and written once).
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ def main(argv=None) -> int:
     from jax.experimental.pallas import triton as pltriton
 
     r, w, h = args.rows, 128, 256
-    ks = jax.random.split(jax.random.key(0), 6)
+    ks = jax.random.split(jax.random.key(0), 6)   # ks[4]: the row-wise chain's other weights
     x = jax.random.normal(ks[0], (r, w), jnp.float32)
     w1 = jax.random.normal(ks[1], (w, h), jnp.float32) / w ** 0.5
     b1 = jnp.zeros((h,), jnp.float32)
@@ -104,6 +107,23 @@ def main(argv=None) -> int:
             ("ffn" + name, call(functools.partial(ffn_kernel, dtype), w, w1, b1, w2, b2), (x, w1, b1, w2, b2),
              4 * r * w * h, r * 2 * w * 4),
         ]
+    from jaxtouch.estimator import fused, hopper
+    from jaxtouch.estimator.model import ModelConfig
+
+    cfg = ModelConfig(grid_shape=(20, 20))                 # the shipped cloth architecture
+    kw = iter(jax.random.split(ks[4], 16))
+    vec = lambda n, scale=0.1, base=0.0: base + scale * jax.random.normal(next(kw), (n,))  # noqa: E731
+    mat = lambda a, b: jax.random.normal(next(kw), (a, b)) / a ** 0.5  # noqa: E731
+    tw = {"ln_s": vec(w, base=1.0), "ln_b": vec(w), "w1": w1, "b1": vec(h), "w2": w2, "b2": vec(w),
+          "lnf_s": vec(w, base=1.0), "lnf_b": vec(w), "dw0": mat(w, w), "db0": vec(w), "dw1": mat(w, w),
+          "db1": vec(w), "dw_out": jnp.pad(mat(w, 3), ((0, 0), (0, 13))), "db_out": jnp.pad(vec(3), (0, 13))}
+    chain_flops = 2 * r * (2 * w * h + 2 * w * w + w * 3)
+    cases += [
+        ("xla_rows", jax.jit(lambda v, ww: fused._rows(cfg, ww, v)[:, :3]), (x, tw), chain_flops, r * (w + 3) * 4),
+        ("hopper_rows", jax.jit(lambda v, ww: hopper.rows(
+            v[None], *hopper.pack_weights(jax.tree.map(lambda a: a[None], ww)))[0, :, :3]), (x, tw),
+         chain_flops, r * (w + 3) * 4),
+    ]
     print(f"device {jax.devices()[0].device_kind}; {r} rows, Pallas tiles {br} rows x {args.warps} warps, "
           f"{args.stages} stages")
     reference = {}
@@ -114,7 +134,7 @@ def main(argv=None) -> int:
             print(f"{name:<11} failed: {type(e).__name__}: {str(e).splitlines()[0][:150]}")
             continue
         out = fn(*a)
-        base = name.removeprefix("xla_").removesuffix("_bf16")
+        base = name.removeprefix("xla_").removeprefix("hopper_").removesuffix("_bf16")
         reference.setdefault(base, out)
         diff = float(jnp.max(jnp.abs(out - reference[base])))
         print(f"{name:<11} {s * 1e3:8.3f} ms  {flops / s / 1e12:7.1f} TFLOP/s  {nbytes / s / 1e9:7.1f} GB/s  "

@@ -169,12 +169,14 @@ def _per_candidate(vertices, offsets, candidates):
 
 def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=None, candidates=None, weights=None,
                            *, block_rows: int | None = None, num_warps: int | None = None,
-                           chunk: int | None = None, num_stages: int | None = None, tail: str = "pallas"):
+                           chunk: int | None = None, num_stages: int | None = None, tail: str = "pallas",
+                           attention_tile: int | None = None):
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
     by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`, `num_stages`: its kernel's
     tiling, None: the defaults there; `tail`: 'pallas' (one kernel), 'pallas_rows' (two: the
-    attention, then the row-wise layers), 'hopper' (those two, the second on Hopper's tensor
-    cores: `jaxtouch.estimator.hopper`), or the split model's tail in plain XLA, 'reference'
+    attention, `attention_tile` vertex rows per program, then the row-wise layers), 'hopper'
+    (those two, the second on Hopper's tensor cores: `jaxtouch.estimator.hopper`), or the split
+    model's tail in plain XLA, 'reference'
     (one touch set at a time) or 'gemm' (large products over every set))."""
     from jaxtouch.estimator import fused
 
@@ -184,7 +186,7 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
                             "params)); use impl='xla' for any other belief function")
     ensemble, params = found           # predict_batch checks that the ensemble has the fused tail
     tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps), ("chunk", chunk),
-                                ("num_stages", num_stages)) if v is not None}
+                                ("num_stages", num_stages), ("attention_tile", attention_tile)) if v is not None}
     candidates, offsets = _per_candidate(vertices, offsets, candidates)
 
     def chunk(args):

@@ -363,16 +363,18 @@ def tail_pallas(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int
     return call(x0p, qp, k, vw, bias, *[w[name] for name in names])[:, :, :n]
 
 
-def _attention_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, interpret: bool):
+def _attend_all(cfg: ModelConfig, w: dict, x0, q, k, v, bias, interpret: bool, tile: int | None = None):
     """The two-kernel tails' first kernel: the cross-attention of every member x set x tile of
-    vertex rows (`attention_rows` per tile), -> ((M, B * N', W), N') with N' the padded vertices."""
+    `tile` vertex rows (None: `attention_rows`), -> ((M, B * N', W), N') with N' the padded vertices."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as pltriton
 
     m, n, width = x0.shape
     b, t = bias.shape
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
-    tile = attention_rows(n)
+    tile = attention_rows(n) if tile is None else tile
+    if tile < 16 or tile & (tile - 1):
+        raise JaxtouchError(f"attention_tile must be a power of two >= 16, got {tile}")
     x0p, qp = _pad_vertices(x0, tile), _pad_vertices(q, tile)
     rows = x0p.shape[1]
     attend = pl.pallas_call(
@@ -390,9 +392,10 @@ def _attention_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, interpret: boo
 
 def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
                      num_warps: int = DEFAULT_NUM_WARPS, chunk: int = DEFAULT_CHUNK,
-                     num_stages: int = DEFAULT_NUM_STAGES, interpret: bool = False) -> Float[Array, "M B N 16"]:
-    """`tail_pallas` as two kernels: the cross-attention of every member x set x tile of vertex
-    rows (`attention_rows` per tile, which pads the vertices least), written to memory as
+                     num_stages: int = DEFAULT_NUM_STAGES, attention_tile: int | None = None,
+                     interpret: bool = False) -> Float[Array, "M B N 16"]:
+    """`tail_pallas` as two kernels: the cross-attention of every member x set x tile of
+    `attention_tile` vertex rows (None: `attention_rows`, the fewest padded rows), written to memory as
     (M, B * N', W); then the row-wise layers over every row of every set of a member in tiles
     of `block_rows`, with `num_warps`, `chunk`, `num_stages` as in `tail_pallas`. The rows of
     the second kernel are not padded per set, and neither kernel holds the attention's inputs
@@ -404,7 +407,7 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
     m, n, width = x0.shape
     b = bias.shape[0]
     chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
-    x, rows = _attention_rows(cfg, w, x0, q, k, v, bias, interpret)
+    x, rows = _attend_all(cfg, w, x0, q, k, v, bias, interpret, attention_tile)
     total = b * rows
     tail = -total % block_rows
     x = jnp.pad(x, ((0, 0), (0, tail), (0, 0)))
@@ -426,11 +429,12 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
 
 
 def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool = False,
-                **_tiling) -> Float[Array, "M B N 3"]:
+                attention_tile: int | None = None, **_tiling) -> Float[Array, "M B N 3"]:
     """`tail_pallas_rows` with its second kernel on Hopper's tensor cores (`hopper.rows`: wgmma
     from shared memory, the weights streamed by the TMA unit; Pallas's Mosaic GPU backend).
-    The tiling arguments of the Triton kernels do not apply (the attention kernel picks its
-    own); `interpret`: both kernels in Pallas's interpreters (the Hopper one needs jax >= 0.11).
+    The Triton kernels' tiling arguments do not apply; `attention_tile`: vertex rows per program
+    of the attention kernel (a power of two >= 16; None: `attention_rows`, the least padding);
+    `interpret`: both kernels in Pallas's interpreters (the Hopper one needs jax >= 0.11).
     Returns the decoder's output (M, B, N, 3)."""
     from jaxtouch.estimator import hopper
 
@@ -443,7 +447,7 @@ def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool
                                 f"this JAX ({jax.__version__}) lacks (jax >= 0.11); use impl='pallas_rows'")
     m, n, _ = x0.shape
     b = bias.shape[0]
-    x, rows = _attention_rows(cfg, w, x0, q, k, v, bias, interpret)
+    x, rows = _attend_all(cfg, w, x0, q, k, v, bias, interpret, attention_tile)
     total = b * rows
     x = jnp.pad(x, ((0, 0), (0, -total % hopper.TILE), (0, 0)))
     out = hopper.rows(x, *hopper.pack_weights(w), interpret=params)[:, :total, :3]
@@ -465,14 +469,15 @@ def ensemble_of(belief_fn):
 def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
                   block_rows: int = DEFAULT_BLOCK_ROWS, num_warps: int = DEFAULT_NUM_WARPS,
                   chunk: int = DEFAULT_CHUNK, num_stages: int = DEFAULT_NUM_STAGES,
-                  interpret: bool | None = None) -> Float[Array, "M B N 3"]:
+                  attention_tile: int | None = None, interpret: bool | None = None) -> Float[Array, "M B N 3"]:
     """Every member's reconstruction of every touch set of a batch (leading axis B of `touches`).
 
     The same numbers as `jax.vmap(ensemble.predict, in_axes=(None, 0))(params, touches)`
     transposed to (M, B, N, 3), by the split model: 'pallas' runs the tail as one fused
     kernel (`interpret` None: interpreted unless on a GPU), 'pallas_rows' as two (the
-    attention, then the row-wise layers over every row: `tail_pallas_rows`), 'hopper' as those
-    two with the second on Hopper's tensor cores (`tail_hopper`), 'reference' in jax.numpy one touch
+    attention, `attention_tile` vertex rows per program, then the row-wise layers over every
+    row: `tail_pallas_rows`), 'hopper' as those two with the second on Hopper's tensor cores
+    (`tail_hopper`), 'reference' in jax.numpy one touch
     set at a time (vmapped), 'gemm' in jax.numpy as large products over every set (`tail_gemm`).
     """
     cfg = ensemble.config
@@ -500,7 +505,9 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         bias = jnp.where(jnp.pad(valid, ((0, 0), (0, tp - t))), 0.0, _NEG).astype(jnp.float32)
         if interpret is None:
             interpret = jax.default_backend() != "gpu"
-        kernel = {"pallas": tail_pallas, "pallas_rows": tail_pallas_rows, "hopper": tail_hopper}[impl]
+        kernel = {"pallas": tail_pallas,
+                  "pallas_rows": functools.partial(tail_pallas_rows, attention_tile=attention_tile),
+                  "hopper": functools.partial(tail_hopper, attention_tile=attention_tile)}[impl]
         out = kernel(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
                      block_rows=block_rows, num_warps=num_warps, chunk=chunk, num_stages=num_stages,
                      interpret=interpret)

@@ -49,7 +49,8 @@ def _batch(vertices, counts, capacity):
                                                     ("pallas", 16, {"chunk": 16}), ("pallas", 32, {"chunk": 64}),
                                                     ("pallas", 16, {"chunk": 16, "num_stages": 2}),
                                                     ("pallas_rows", 32, {"chunk": 16}),
-                                                    ("pallas_rows", 64, {"chunk": 64, "num_stages": 2})])
+                                                    ("pallas_rows", 64, {"chunk": 64, "num_stages": 2}),
+                                                    ("pallas_rows", 32, {"attention_tile": 32})])
 def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     ens, params, vertices = rope
     # No touches (only the null token), some, and a full set; capacity 5 -> 6 tokens, padded to 16;
@@ -57,7 +58,8 @@ def test_split_model_equals_the_plain_model(rope, impl, block_rows, tiling):
     # layer (64 wide) in four and the decoder's first layer (32) in two, 64 means whole; two
     # pipeline stages run the slices as a loop. The two-kernel tail's second kernel runs over the
     # 3 x 48 attended rows (40 padded to the attention's 16-row tiles) in tiles that straddle two
-    # sets and pad the last one (32 rows: 144 -> 160; 64: 144 -> 192).
+    # sets and pad the last one (32 rows: 144 -> 160; 64: 144 -> 192); with 32-row attention
+    # tiles each set's 40 vertices pad to 64.
     batch = _batch(vertices, [0, 2, 5], capacity=5)
     plain = jnp.moveaxis(jax.vmap(ens.predict, in_axes=(None, 0))(params, batch), 0, 1)
     predict = functools.partial(fused.predict_batch, ens, impl=impl, block_rows=block_rows, **tiling)
