@@ -148,6 +148,9 @@ def main(argv=None) -> int:
         acq_params = acquisition.init(jax.random.key(1), acq_config)
         acq_source = "random-init acquisition"
 
+    # Checkpoints load as host (numpy) arrays: put them on the device once, or every timed call
+    # would copy them there again (6.8 MB for the cloth ensemble).
+    params, acq_params = jax.device_put((params, acq_params))
     try:
         vertices = jnp.asarray(data.load(args.object).test.positions[0])
     except Exception:

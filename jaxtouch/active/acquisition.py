@@ -612,7 +612,7 @@ def load(path: str | os.PathLike, *, spec: ObjectSpec | None = None):
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: malformed acquisition config ({e})") from None
     abstract = jax.eval_shape(lambda: init(jax.random.key(0), config))
-    return checkpoint.restore(path, abstract), config, meta
+    return jax.device_put(checkpoint.restore(path, abstract)), config, meta    # on the device once
 
 
 def default_path(object_name: str) -> Path:

@@ -26,10 +26,12 @@ drew the touch noise. `clairvoyant` prefers candidates whose real noise happens 
 All candidates x draws are one compiled computation (vmap over candidates of a vmap over
 draws), chunked over candidates with `jax.lax.map(..., batch_size=...)` where all of them
 at once would not fit in memory. `impl='fused'` computes the same errors with the estimator
-split at its per-vertex tail and the tail as one fused kernel over every candidate x draw x
+split at its per-vertex tail and the tail as fused kernels over every candidate x draw x
 member (`jaxtouch.estimator.fused`; a cross-attention ensemble's belief only): on a GPU the
-XLA program is bound by the memory traffic of its per-vertex intermediates, which the kernel
-keeps in registers. `candidate_errors_loop` is the same computation as a
+XLA program is bound by the memory traffic of its per-vertex intermediates, which the kernels
+keep on chip; on a Hopper GPU the row-wise layers run on its tensor cores
+(`jaxtouch.estimator.hopper`), 1.7x faster than XLA's step on an H200 (docs/active.md).
+`candidate_errors_loop` is the same computation as a
 plain Python loop over candidates and draws, the reference of the tests and benchmark.
 
 Example:
@@ -169,11 +171,12 @@ def _per_candidate(vertices, offsets, candidates):
 
 def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=None, candidates=None, weights=None,
                            *, block_rows: int | None = None, num_warps: int | None = None,
-                           chunk: int | None = None, num_stages: int | None = None, tail: str = "pallas",
+                           chunk: int | None = None, num_stages: int | None = None, tail: str = "auto",
                            attention_tile: int | None = None):
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
     by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`, `num_stages`: its kernel's
-    tiling, None: the defaults there; `tail`: 'pallas' (one kernel), 'pallas_rows' (two: the
+    tiling, None: the defaults there; `tail`: 'auto' (`fused.default_tail`: 'hopper' on a
+    Hopper GPU, else 'pallas'), 'pallas' (one kernel), 'pallas_rows' (two: the
     attention, `attention_tile` vertex rows per program, then the row-wise layers), 'hopper'
     (those two, the second on Hopper's tensor cores: `jaxtouch.estimator.hopper`), or the split
     model's tail in plain XLA, 'reference'
@@ -185,6 +188,8 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
         raise JaxtouchError("the fused oracle needs an ensemble's belief (functools.partial(Ensemble.belief, "
                             "params)); use impl='xla' for any other belief function")
     ensemble, params = found           # predict_batch checks that the ensemble has the fused tail
+    if tail == "auto":
+        tail = fused.default_tail(ensemble.config)
     tiling = {k: v for k, v in (("block_rows", block_rows), ("num_warps", num_warps), ("chunk", chunk),
                                 ("num_stages", num_stages), ("attention_tile", attention_tile)) if v is not None}
     candidates, offsets = _per_candidate(vertices, offsets, candidates)

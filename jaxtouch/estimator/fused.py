@@ -454,6 +454,22 @@ def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool
     return out.reshape(m, b, rows, 3)[:, :, :n]
 
 
+def default_tail(cfg: ModelConfig, device=None) -> str:
+    """The fastest tail measured for `cfg` on `device` (None: the default device): 'hopper' on a
+    Hopper GPU (compute capability 9.x) when the model has its shape, else 'pallas'
+    (docs/active.md: on an H200 the Hopper tail's oracle step was 1.7x XLA's)."""
+    from jaxtouch.estimator import hopper
+
+    device = jax.devices()[0] if device is None else device
+    if device.platform == "gpu" and str(getattr(device, "compute_capability", "")).startswith("9"):
+        try:
+            hopper.check_supported(cfg)
+            return "hopper"
+        except JaxtouchError:
+            pass
+    return "pallas"
+
+
 def ensemble_of(belief_fn):
     """(ensemble, params) when `belief_fn` is `functools.partial(Ensemble.belief, params)` (what
     `Estimator.belief_fn` and the rollouts build), else None."""

@@ -116,7 +116,8 @@ class Estimator:
             raise CheckpointError(f"{path}: model grid {model_config.grid_shape} does not match {spec.name}'s {spec.grid_shape}")
         ensemble = Ensemble(model_config)
         abstract = jax.eval_shape(functools.partial(ensemble.init, members=train_config.members), jax.random.key(0))
-        params = checkpoint.restore(path, abstract)
+        # On the default device once, or every jitted call would copy the host arrays there again.
+        params = jax.device_put(checkpoint.restore(path, abstract))
         return cls(spec=spec, ensemble=ensemble, params=params, model_config=model_config,
                    train_config=train_config, metadata=config.get("metadata", {}), path=path)
 

@@ -79,3 +79,16 @@ def test_unsupported_shapes_are_one_line_errors(member_weights):
         batch = jax.tree.map(lambda a: jnp.stack([a]), Touches.empty(3))
         with pytest.raises(JaxtouchError, match="GPU interpreter"):
             fused.predict_batch(ens, params, batch, impl="hopper", interpret=True)
+
+
+def test_the_fused_oracle_picks_the_hopper_tail_on_hopper_only():
+    class Card:
+        platform = "gpu"
+
+        def __init__(self, capability):
+            self.compute_capability = capability
+
+    assert fused.default_tail(CLOTH, Card("9.0")) == "hopper"
+    assert fused.default_tail(CLOTH, Card("8.0")) == "pallas"                     # an A100
+    assert fused.default_tail(ModelConfig(grid_shape=(40, 1), width=32, heads=2), Card("9.0")) == "pallas"
+    assert fused.default_tail(CLOTH, jax.devices("cpu")[0]) == "pallas"
