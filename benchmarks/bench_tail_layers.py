@@ -12,6 +12,7 @@ and the Pallas ones again with bfloat16 operands (float32 accumulation); then th
 row-wise chain of the tail (the feed-forward layer, LayerNorm, the decoder: `fused._rows`):
   xla_rows     by XLA
   hopper_rows  by the Hopper kernel (`jaxtouch.estimator.hopper`: wgmma, Mosaic GPU; Hopper only)
+  hopper_rows_exact  the same with the exact tanh in GELU (`approx_math=False`)
 each as ms, TFLOP/s (the products' FLOPs) and GB/s (the rows read and written once).
 """
 
@@ -123,6 +124,9 @@ def main(argv=None) -> int:
         ("hopper_rows", jax.jit(lambda v, ww: hopper.rows(
             v[None], *hopper.pack_weights(jax.tree.map(lambda a: a[None], ww)))[0, :, :3]), (x, tw),
          chain_flops, r * (w + 3) * 4),
+        ("hopper_rows_exact", jax.jit(lambda v, ww: hopper.rows(
+            v[None], *hopper.pack_weights(jax.tree.map(lambda a: a[None], ww)), approx_math=False)[0, :, :3]),
+         (x, tw), chain_flops, r * (w + 3) * 4),
     ]
     print(f"device {jax.devices()[0].device_kind}; {r} rows, Pallas tiles {br} rows x {args.warps} warps, "
           f"{args.stages} stages")
@@ -131,13 +135,13 @@ def main(argv=None) -> int:
         try:
             s = timed(fn, *a)
         except Exception as e:  # a kernel this card's Triton rejects
-            print(f"{name:<11} failed: {type(e).__name__}: {str(e).splitlines()[0][:150]}")
+            print(f"{name:<17} failed: {type(e).__name__}: {str(e).splitlines()[0][:150]}")
             continue
         out = fn(*a)
-        base = name.removeprefix("xla_").removeprefix("hopper_").removesuffix("_bf16")
+        base = name.removeprefix("xla_").removeprefix("hopper_").removesuffix("_bf16").removesuffix("_exact")
         reference.setdefault(base, out)
         diff = float(jnp.max(jnp.abs(out - reference[base])))
-        print(f"{name:<11} {s * 1e3:8.3f} ms  {flops / s / 1e12:7.1f} TFLOP/s  {nbytes / s / 1e9:7.1f} GB/s  "
+        print(f"{name:<17} {s * 1e3:8.3f} ms  {flops / s / 1e12:7.1f} TFLOP/s  {nbytes / s / 1e9:7.1f} GB/s  "
               f"max |diff| vs XLA {diff:.1e}")
     return 0
 

@@ -176,11 +176,10 @@ def candidate_errors_fused(belief_fn, touches, vertices, offsets, batch_size=Non
     """`candidate_errors(..., impl='fused')`: every (candidate, draw) touch set reconstructed
     by `jaxtouch.estimator.fused.predict_batch` (`block_rows`, `num_warps`, `chunk`, `num_stages`: its kernel's
     tiling, None: the defaults there; `tail`: 'auto' (`fused.default_tail`: 'hopper' on a
-    Hopper GPU, else 'pallas'), 'pallas' (one kernel), 'pallas_rows' (two: the
-    attention, `attention_tile` vertex rows per program, then the row-wise layers), 'hopper'
-    (those two, the second on Hopper's tensor cores: `jaxtouch.estimator.hopper`), or the split
-    model's tail in plain XLA, 'reference'
-    (one touch set at a time) or 'gemm' (large products over every set))."""
+    Hopper GPU, else 'pallas'), 'pallas' (one kernel), 'pallas_rows' (two: the attention,
+    `attention_tile` vertex rows per program, then the row-wise layers), 'hopper' (those two,
+    the second on Hopper's tensor cores: `jaxtouch.estimator.hopper`), or the split model's tail
+    in plain XLA, 'reference' (one touch set at a time) or 'gemm' (large products over every set))."""
     from jaxtouch.estimator import fused
 
     found = fused.ensemble_of(belief_fn)

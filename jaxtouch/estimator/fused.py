@@ -21,10 +21,10 @@ their hidden width, and writes only the 3D output. `tail_pallas_rows` is the sam
 kernels (the attention written to memory, then the row-wise layers over every row of every set),
 `tail_hopper` the two kernels with the second written for Hopper's tensor cores
 (`jaxtouch.estimator.hopper`), `tail_reference` the same arithmetic in plain jax.numpy, the
-reference of the tests, and
-`tail_gemm` the same again as a few large products over every touch set (plain XLA, no kernel).
-On the GPUs measured the kernels were at best 1.12x faster than the plain XLA program and mostly
-slower (docs/active.md). `predict_batch` is `jax.vmap(Ensemble.predict)` over a batch of touch
+reference of the tests, and `tail_gemm` the same again as a few large products over every touch
+set (plain XLA, no kernel). On the GPUs measured the Triton kernels were at best 1.12x faster
+than the plain XLA program and mostly slower; the Hopper tail made the oracle step 1.7x faster
+than XLA's on an H200 (docs/active.md). `default_tail` picks between them. `predict_batch` is `jax.vmap(Ensemble.predict)` over a batch of touch
 sets by any of these paths (tested equal to it).
 
 Only the cross-attention architecture ('xattn') has this tail; the kernel needs the width

@@ -20,8 +20,9 @@ with every operand in shared memory:
   the next slices load while this one computes; the next tile's rows load during this tile.
 
 About 225 KB of shared memory per program, so one program per SM. `approx_math` uses the GPU's
-tanh approximation inside GELU (max relative error about 2^-11, below TF32's rounding of the
-products); exact tanh was 2x slower on an H200. Only the shipped architecture's shape is
+tanh approximation inside GELU (tanh.approx.f32, max relative error about 2^-11, the size of
+TF32's rounding of the products); with the exact tanh the kernel ran 2x slower in a first run on
+an H200 (13.8 vs 6.5 ms over 3.2 M rows; `benchmarks/bench_tail_layers.py` times both). Only the shipped architecture's shape is
 supported (`check_supported`): width 128, a feed-forward width that is a multiple of 128, and
 two decoder layers.
 
