@@ -31,9 +31,8 @@ member (`jaxtouch.estimator.fused`; a cross-attention ensemble's belief only): o
 XLA program is bound by the memory traffic of its per-vertex intermediates, which the kernels
 keep on chip; on a Hopper GPU the row-wise layers run on its tensor cores
 (`jaxtouch.estimator.hopper`), 1.7x faster than XLA's step on an H200, 2.1x on an H100
-(docs/active.md).
-`candidate_errors_loop` is the same computation as a
-plain Python loop over candidates and draws, the reference of the tests and benchmark.
+(docs/active.md). `candidate_errors_loop` is the same computation as a plain Python loop over
+candidates and draws, the reference of the tests and benchmark.
 
 Example:
     >>> import jaxtouch

@@ -24,8 +24,9 @@ kernels (the attention written to memory, then the row-wise layers over every ro
 reference of the tests, and `tail_gemm` the same again as a few large products over every touch
 set (plain XLA, no kernel). On the GPUs measured the Triton kernels were at best 1.12x faster
 than the plain XLA program and mostly slower; the Hopper tail made the oracle step 1.7x faster
-than XLA's on an H200 (docs/active.md). `default_tail` picks between them. `predict_batch` is `jax.vmap(Ensemble.predict)` over a batch of touch
-sets by any of these paths (tested equal to it).
+than XLA's on an H200 and 2.1x on an H100 (docs/active.md). `default_tail` picks between them.
+`predict_batch` is `jax.vmap(Ensemble.predict)` over a batch of touch sets by any of these paths
+(tested equal to it).
 
 Only the cross-attention architecture ('xattn') has this tail; the kernel needs the width
 and the head width to be powers of two of at least 16 (the shipped models: 128 and 32).
@@ -457,7 +458,8 @@ def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool
 def default_tail(cfg: ModelConfig, device=None) -> str:
     """The fastest tail measured for `cfg` on `device` (None: the default device): 'hopper' on a
     Hopper GPU (compute capability 9.x) when the model has its shape, else 'pallas'
-    (docs/active.md: on an H200 the Hopper tail's oracle step was 1.7x XLA's)."""
+    (docs/active.md: the Hopper tail's oracle step was 1.7x faster than XLA's on an H200, 2.1x
+    on an H100)."""
     from jaxtouch.estimator import hopper
 
     device = jax.devices()[0] if device is None else device

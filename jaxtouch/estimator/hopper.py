@@ -22,9 +22,9 @@ with every operand in shared memory:
 About 225 KB of shared memory per program, so one program per SM. `approx_math` uses the GPU's
 tanh approximation inside GELU (tanh.approx.f32, max relative error about 2^-11, the size of
 TF32's rounding of the products); with the exact tanh the kernel ran 2x slower in a first run on
-an H200 (13.8 vs 6.5 ms over 3.2 M rows; `benchmarks/bench_tail_layers.py` times both). Only the shipped architecture's shape is
-supported (`check_supported`): width 128, a feed-forward width that is a multiple of 128, and
-two decoder layers.
+an H200 (13.8 vs 6.5 ms over 3.2 M rows; `benchmarks/bench_tail_layers.py` times both). Only
+the shipped architecture's shape is supported (`check_supported`): width 128, a feed-forward
+width that is a multiple of 128, and two decoder layers.
 
 On a CPU the kernel runs in Pallas's GPU interpreter when this JAX has one (jax >= 0.11, the
 tests' reference check); it lowers for CUDA with any JAX that has `plgpu.kernel`.
