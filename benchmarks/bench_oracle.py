@@ -98,7 +98,8 @@ def main(argv=None) -> int:
     p.add_argument("--fused-tails", default="pallas",
                    help="comma-separated tails of the fused oracle to time at every tiling: pallas (one "
                         "kernel), pallas_rows (an attention kernel, then a row-wise kernel), hopper (the "
-                        "row-wise kernel on Hopper's tensor cores; timed once, the tilings do not apply)")
+                        "row-wise kernel on Hopper's tensor cores; timed at each --attention-tiles, the "
+                        "tilings do not apply)")
     p.add_argument("--attention-tiles", default="auto",
                    help="comma-separated vertex rows per program of the hopper tail's attention kernel, one "
                         "run each (powers of two >= 16; auto: the fewest padded rows)")
@@ -148,9 +149,6 @@ def main(argv=None) -> int:
         acq_params = acquisition.init(jax.random.key(1), acq_config)
         acq_source = "random-init acquisition"
 
-    # Checkpoints load as host (numpy) arrays: put them on the device once, or every timed call
-    # would copy them there again (6.8 MB for the cloth ensemble).
-    params, acq_params = jax.device_put((params, acq_params))
     try:
         vertices = jnp.asarray(data.load(args.object).test.positions[0])
     except Exception:

@@ -53,7 +53,8 @@ from jaxtyping import Array, Float
 
 from jaxtouch.core.errors import JaxtouchError
 from jaxtouch.core.types import Touches
-from jaxtouch.estimator.model import MLP, AttentionBlock, ModelConfig, _grid_features, touch_token_inputs
+from jaxtouch.estimator.model import (MLP, AttentionBlock, ModelConfig, _grid_features, layer_norm,
+                                      touch_token_inputs)
 
 IMPLS = ("pallas", "pallas_rows", "hopper", "reference", "gemm")
 DEFAULT_BLOCK_ROWS = 128
@@ -67,7 +68,6 @@ DEFAULT_CHUNK = 32
 DEFAULT_NUM_STAGES = 1
 """1: the slices unrolled; more: a loop software-pipelined with that many stages."""
 _NEG = -1e30          # additive attention bias of a padded or empty token slot
-_LN_EPS = 1e-6        # flax.linen.LayerNorm's default epsilon
 
 
 def check_supported(cfg: ModelConfig) -> None:
@@ -131,12 +131,6 @@ def tail_weights(cfg: ModelConfig, p) -> dict:
     return w
 
 
-def _layer_norm(x, scale, bias):
-    mean = jnp.mean(x, axis=-1, keepdims=True)
-    var = jnp.maximum(jnp.mean(x * x, axis=-1, keepdims=True) - mean * mean, 0.0)
-    return (x - mean) * jax.lax.rsqrt(var + _LN_EPS) * scale + bias
-
-
 def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array, "N 16"]:
     """The tail for one member and one touch set in jax.numpy: (N, 16), the first 3 columns
     the decoder's output (before the centre and position scale), the rest zero."""
@@ -150,9 +144,9 @@ def tail_reference(cfg: ModelConfig, w: dict, x0, q, k, v, valid) -> Float[Array
 
 def _rows(cfg: ModelConfig, w: dict, x):
     """The tail after the attention, row by row: feed-forward, LayerNorm, decoder -> (..., 16)."""
-    h = nn.gelu(_layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
+    h = nn.gelu(layer_norm(x, w["ln_s"], w["ln_b"]) @ w["w1"] + w["b1"])
     x = x + h @ w["w2"] + w["b2"]
-    f = _layer_norm(x, w["lnf_s"], w["lnf_b"])
+    f = layer_norm(x, w["lnf_s"], w["lnf_b"])
     for i in range(cfg.decoder_depth):
         f = nn.gelu(f @ w[f"dw{i}"] + w[f"db{i}"])
     return f @ w["dw_out"] + w["db_out"]
@@ -227,9 +221,9 @@ def _row_layers(cfg: ModelConfig, r: dict, x, chunk: int, looped: bool, residual
                 0, slices, lambda j, acc: acc + term(pl.ds(pl.multiple_of(j * chunk, chunk), chunk)), zero)
         return functools.reduce(jnp.add, [term(slice(j * chunk, (j + 1) * chunk)) for j in range(slices)])
 
-    y = _layer_norm(x, r["ln_s"][...][None, :], r["ln_b"][...][None, :])
+    y = layer_norm(x, r["ln_s"][...][None, :], r["ln_b"][...][None, :])
     x = (x if residual is None else residual()) + pair(y, "w1", "b1", "w2") + r["b2"][...][None, :]
-    f = _layer_norm(x, r["lnf_s"][...][None, :], r["lnf_b"][...][None, :])
+    f = layer_norm(x, r["lnf_s"][...][None, :], r["lnf_b"][...][None, :])
     depth = cfg.decoder_depth
     i = 0
     if depth >= 2:                        # decoder layers 0 and 1 as one sliced pair
@@ -270,10 +264,15 @@ def fold_values(cfg: ModelConfig, wo, v) -> Float[Array, "... HT W"]:
     return folded.reshape(v.shape[:-2] + (heads * v.shape[-2], cfg.width))
 
 
+def _check_rows(name: str, rows: int) -> None:
+    """Raise JaxtouchError unless `rows` (rows per kernel program) is a power of two >= 16."""
+    if rows < 16 or rows & (rows - 1):
+        raise JaxtouchError(f"{name} must be a power of two >= 16, got {rows}")
+
+
 def _check_tiling(cfg: ModelConfig, block_rows: int, chunk: int, num_stages: int) -> int:
     """Raise JaxtouchError for an illegal kernel tiling; the chunk clipped to the width."""
-    if block_rows < 16 or block_rows & (block_rows - 1):
-        raise JaxtouchError(f"block_rows must be a power of two >= 16, got {block_rows}")
+    _check_rows("block_rows", block_rows)
     width, hidden = cfg.width, cfg.ffn_multiplier * cfg.width
     chunk = min(chunk, width)
     if chunk < 16 or chunk & (chunk - 1) or hidden % chunk or width % chunk:
@@ -374,8 +373,7 @@ def _attend_all(cfg: ModelConfig, w: dict, x0, q, k, v, bias, interpret: bool, t
     b, t = bias.shape
     vw = jax.vmap(functools.partial(fold_values, cfg))(w["wo"], v)      # (M, B, H T, W)
     tile = attention_rows(n) if tile is None else tile
-    if tile < 16 or tile & (tile - 1):
-        raise JaxtouchError(f"attention_tile must be a power of two >= 16, got {tile}")
+    _check_rows("attention_tile", tile)
     x0p, qp = _pad_vertices(x0, tile), _pad_vertices(q, tile)
     rows = x0p.shape[1]
     attend = pl.pallas_call(
@@ -389,6 +387,14 @@ def _attend_all(cfg: ModelConfig, w: dict, x0, q, k, v, bias, interpret: bool, t
         name="jaxtouch_estimator_attention",
     )
     return attend(x0p, qp, k, vw, bias, w["bo"]).reshape(m, b * rows, width), rows
+
+
+def _over_rows(layers, x, rows: int, b: int, n: int, multiple: int):
+    """`layers` ((M, R, W) -> (M, R, C), R a multiple of `multiple`) over the attended rows x
+    (M, B * N', W) of `_attend_all`, the rows padded for it and the result cut back to (M, B, N, C)."""
+    total = x.shape[1]
+    out = layers(jnp.pad(x, ((0, 0), (0, -total % multiple), (0, 0))))[:, :total]
+    return out.reshape(x.shape[0], b, rows, out.shape[-1])[:, :, :n]
 
 
 def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows: int = DEFAULT_BLOCK_ROWS,
@@ -409,28 +415,27 @@ def tail_pallas_rows(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, block_rows
     b = bias.shape[0]
     chunk = _check_tiling(cfg, block_rows, chunk, num_stages)
     x, rows = _attend_all(cfg, w, x0, q, k, v, bias, interpret, attention_tile)
-    total = b * rows
-    tail = -total % block_rows
-    x = jnp.pad(x, ((0, 0), (0, tail), (0, 0)))
     w = {name: a for name, a in w.items() if name not in ("wo", "bo")}
     names = sorted(w)
-    layers = pl.pallas_call(
-        functools.partial(_rows_kernel, cfg, names, chunk, num_stages > 1),
-        out_shape=jax.ShapeDtypeStruct((m, total + tail, 16), jnp.float32),
-        grid=(m, (total + tail) // block_rows),
-        in_specs=[pl.BlockSpec((None, block_rows, width), lambda mi, ti: (mi, ti, 0))]
-        + [_member_spec(w[name]) for name in names],
-        out_specs=pl.BlockSpec((None, block_rows, 16), lambda mi, ti: (mi, ti, 0)),
-        compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=num_stages),
-        interpret=interpret,
-        name="jaxtouch_estimator_rows",
-    )
-    out = layers(x, *[w[name] for name in names])[:, :total]
-    return out.reshape(m, b, rows, 16)[:, :, :n]
+
+    def layers(xp):
+        return pl.pallas_call(
+            functools.partial(_rows_kernel, cfg, names, chunk, num_stages > 1),
+            out_shape=jax.ShapeDtypeStruct((m, xp.shape[1], 16), jnp.float32),
+            grid=(m, xp.shape[1] // block_rows),
+            in_specs=[pl.BlockSpec((None, block_rows, width), lambda mi, ti: (mi, ti, 0))]
+            + [_member_spec(w[name]) for name in names],
+            out_specs=pl.BlockSpec((None, block_rows, 16), lambda mi, ti: (mi, ti, 0)),
+            compiler_params=pltriton.CompilerParams(num_warps=num_warps, num_stages=num_stages),
+            interpret=interpret,
+            name="jaxtouch_estimator_rows",
+        )(xp, *[w[name] for name in names])
+
+    return _over_rows(layers, x, rows, b, n, block_rows)
 
 
 def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool = False,
-                attention_tile: int | None = None, **_tiling) -> Float[Array, "M B N 3"]:
+                attention_tile: int | None = None) -> Float[Array, "M B N 3"]:
     """`tail_pallas_rows` with its second kernel on Hopper's tensor cores (`hopper.rows`: wgmma
     from shared memory, the weights streamed by the TMA unit; Pallas's Mosaic GPU backend).
     The Triton kernels' tiling arguments do not apply; `attention_tile`: vertex rows per program
@@ -446,13 +451,10 @@ def tail_hopper(cfg: ModelConfig, w: dict, x0, q, k, v, bias, *, interpret: bool
         if params is None:
             raise JaxtouchError("the Hopper tail runs on a CPU only in Pallas's GPU interpreter, which "
                                 f"this JAX ({jax.__version__}) lacks (jax >= 0.11); use impl='pallas_rows'")
-    m, n, _ = x0.shape
-    b = bias.shape[0]
     x, rows = _attend_all(cfg, w, x0, q, k, v, bias, interpret, attention_tile)
-    total = b * rows
-    x = jnp.pad(x, ((0, 0), (0, -total % hopper.TILE), (0, 0)))
-    out = hopper.rows(x, *hopper.pack_weights(w), interpret=params)[:, :total, :3]
-    return out.reshape(m, b, rows, 3)[:, :, :n]
+    packed = hopper.pack_weights(w)
+    layers = lambda xp: hopper.rows(xp, *packed, interpret=params)[..., :3]  # noqa: E731
+    return _over_rows(layers, x, rows, bias.shape[0], x0.shape[1], hopper.TILE)
 
 
 def default_tail(cfg: ModelConfig, device=None) -> str:
@@ -523,10 +525,11 @@ def predict_batch(ensemble, params, touches: Touches, *, impl: str = "pallas",
         bias = jnp.where(jnp.pad(valid, ((0, 0), (0, tp - t))), 0.0, _NEG).astype(jnp.float32)
         if interpret is None:
             interpret = jax.default_backend() != "gpu"
-        kernel = {"pallas": tail_pallas,
-                  "pallas_rows": functools.partial(tail_pallas_rows, attention_tile=attention_tile),
-                  "hopper": functools.partial(tail_hopper, attention_tile=attention_tile)}[impl]
-        out = kernel(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias,
-                     block_rows=block_rows, num_warps=num_warps, chunk=chunk, num_stages=num_stages,
-                     interpret=interpret)
+        options = {"interpret": interpret}
+        if impl != "hopper":                      # the Triton row-wise kernels' tiling
+            options |= {"block_rows": block_rows, "num_warps": num_warps, "chunk": chunk, "num_stages": num_stages}
+        if impl != "pallas":                      # the two-kernel tails' attention tile
+            options["attention_tile"] = attention_tile
+        kernel = {"pallas": tail_pallas, "pallas_rows": tail_pallas_rows, "hopper": tail_hopper}[impl]
+        out = kernel(cfg, w, x0, q, jnp.pad(k, padt), jnp.pad(v, padt), bias, **options)
     return centre[None, :, None, :] + cfg.position_scale * out[..., :3]

@@ -40,6 +40,7 @@ from jax import lax
 from jaxtyping import Array, Float
 
 from jaxtouch.core.errors import JaxtouchError
+from jaxtouch.estimator.model import LN_EPS, layer_norm
 
 TILE = 64
 """Rows per tile: one warpgroup, one wgmma M group. Row counts are padded to a multiple."""
@@ -48,7 +49,6 @@ SLICE = 64
 WIDTH = 128
 OUT = 8
 """Output columns: the decoder's 3, zero-padded to the smallest product width."""
-_LN_EPS = 1e-6        # flax.linen.LayerNorm's default epsilon
 _VECTORS = ("ln_s", "ln_b", "b1", "b2", "lnf_s", "lnf_b", "db0", "db1", "db_out")
 
 
@@ -109,18 +109,16 @@ def rows_reference(x, wa, wb, dout, vec) -> Float[Array, "M R 8"]:
     hidden_rows = n_ffn * SLICE // width
 
     def one(x, wa, wb, dout, vec):
-        def layer_norm(y, i):
-            mean = jnp.mean(y, axis=1, keepdims=True)
-            var = jnp.maximum(jnp.mean(y * y, axis=1, keepdims=True) - mean * mean, 0.0)
-            return (y - mean) * lax.rsqrt(var + _LN_EPS) * vec[i] + vec[i + 1]
+        def norm(y, i):                                   # vec rows i, i + 1: scale, bias
+            return layer_norm(y, vec[i], vec[i + 1])
 
         b1 = vec[2:2 + hidden_rows].reshape(-1)
         v = 2 + hidden_rows                                   # b2, lnf_s, lnf_b, db0, db1, db_out
-        y = layer_norm(x, 0)
+        y = norm(x, 0)
         acc = x + vec[v]
         for s in range(n_ffn):
             acc = acc + _gelu(y @ wa[s].T + b1[s * SLICE:(s + 1) * SLICE]) @ wb[s].T
-        f = layer_norm(acc, v + 1)
+        f = norm(acc, v + 1)
         dec = 0.0
         for s in range(width // SLICE):
             dec = dec + _gelu(f @ wa[n_ffn + s].T + vec[v + 3, s * SLICE:(s + 1) * SLICE]) @ wb[n_ffn + s].T
@@ -180,10 +178,10 @@ def rows(x: Float[Array, "M R 128"], wa, wb, dout, vec, *, parts: int | None = N
         def per_row(v):
             return lax.broadcast_in_dim(v, (TILE, width), [0])
 
-        def layer_norm(y, scale_row):
+        def tile_norm(y, scale_row):
             mean = jnp.sum(y, axis=1) * (1.0 / width)
             var = jnp.maximum(jnp.sum(y * y, axis=1) * (1.0 / width) - mean * mean, 0.0)
-            return (y - per_row(mean)) * per_row(lax.rsqrt(var + _LN_EPS)) * col(scale_row) + col(scale_row + 1)
+            return (y - per_row(mean)) * per_row(lax.rsqrt(var + LN_EPS)) * col(scale_row) + col(scale_row + 1)
 
         def product(acc0, a_ref, b_ref):
             """acc0 + a @ b on the tensor cores; acc0 an array, or a shape for zeros."""
@@ -227,7 +225,7 @@ def rows(x: Float[Array, "M R 128"], wa, wb, dout, vec, *, parts: int | None = N
 
             plgpu.barrier_wait(x_bar.at[0])
             x = x_s[...]
-            a_s[...] = layer_norm(x, row_vec["ln_s"])
+            a_s[...] = tile_norm(x, row_vec["ln_s"])
             plgpu.commit_smem()                                   # every thread has read x_s
 
             @pl.when(has_next)
@@ -240,7 +238,7 @@ def rows(x: Float[Array, "M R 128"], wa, wb, dout, vec, *, parts: int | None = N
                 g_s[...] = _gelu(h + col(2 + s * SLICE // width, s * SLICE % width, SLICE))
                 plgpu.commit_smem()
                 acc = step("b", s, acc, g_s)
-            a_s[...] = layer_norm(acc, row_vec["lnf_s"])
+            a_s[...] = tile_norm(acc, row_vec["lnf_s"])
             plgpu.commit_smem()
             dec = (TILE, width)
             for s in range(width // SLICE):                       # gelu(gelu(f D0 + c0) D1 + c1)

@@ -125,6 +125,18 @@ def _grid_features(coords: Float[Array, "... d"], frequencies: int) -> Float[Arr
     return jnp.concatenate([coords, jnp.sin(angles), jnp.cos(angles)], axis=-1)
 
 
+LN_EPS = 1e-6
+"""flax.linen.LayerNorm's default epsilon."""
+
+
+def layer_norm(x, scale, bias):
+    """flax.linen.LayerNorm over the last axis in plain jax.numpy (the same mean and variance
+    formula), with its scale and bias given: what the fused tails use inside their kernels."""
+    mean = jnp.mean(x, axis=-1, keepdims=True)
+    var = jnp.maximum(jnp.mean(x * x, axis=-1, keepdims=True) - mean * mean, 0.0)
+    return (x - mean) * jax.lax.rsqrt(var + LN_EPS) * scale + bias
+
+
 class MLP(nn.Module):
     """GELU MLP: `depth` dense layers of `width`, then an optional linear output layer."""
 
